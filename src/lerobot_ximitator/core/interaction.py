@@ -1,0 +1,250 @@
+"""The bidirectional action-pose interaction shared by every X- policy (paper, section 3.2):
+
+    A_t = F_a( Cond_a( phi_a(P_prev), F_vis_t ) )     # actions conditioned on past poses
+    P_t = F_p( Cond_p( phi_p(A_prev), F_vis_t ) )     # poses conditioned on past actions
+
+This module holds the pieces that do not depend on the base policy: the training window
+(:class:`ChunkWindow`), the projectors phi (:class:`MLPProjector`), the fusion Cond
+(:class:`AddFusion`), condition-noise augmentation, the lightweight pose head and the history of
+executed chunks, bundled in :class:`PoseActionInteraction`. A base policy supplies F_vis and its
+action head; everything else comes from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, DiffusionHeadConfig, pose_head_default
+from lerobot_ximitator.core.history import ChunkHistory
+from lerobot_ximitator.pose import POSE_DIM, num_objects
+
+OBJECT_POSE = "observation.object_pose"
+
+
+@dataclass
+class InteractionConfig:
+    """Settings of the pose branch and of the interaction, shared by every X- policy.
+
+    Args:
+        n_cond_steps: N, the length of the previous action / pose chunk that conditions the other
+            branch. Independent of the horizon and of ``n_action_steps`` (the history is rolling).
+        pose_loss_weight: lambda in L = L_action + lambda * L_pose.
+        action_noise_std: std of the Gaussian noise added to the ground-truth past ACTION chunk in
+            training, in normalised action units (actions are min-max normalised to [-1, 1], so 0.05
+            is 2.5% of each dimension's range).
+        translation_noise_std: same for the pose translation, in normalised units (translations are
+            min-max normalised to [-1, 1] per axis).
+        rotation_noise_std: same for the 6-d rotation part, in units of rotation-matrix entries
+            (the rotation columns are not rescaled by normalisation; they lie in [-1, 1]).
+        projector: the phi implementation; "mlp" = an MLP on the flattened chunk.
+        projector_hidden_dim: hidden width of phi.
+        projector_num_layers: number of Linear layers of phi (the paper's X-DP3 uses 3).
+        fusion: the Cond operator; "add" = F_vis + phi(chunk) (X-DP3). Concatenation and readout
+            tokens (X-ACT, X-RISE) will be added as further values.
+        pose_head: size and noise schedule of the lightweight pose diffusion head.
+    """
+
+    n_cond_steps: int = 8
+    pose_loss_weight: float = 1.0
+    action_noise_std: float = 0.05
+    translation_noise_std: float = 0.05
+    rotation_noise_std: float = 0.1
+    projector: str = "mlp"
+    projector_hidden_dim: int = 256
+    projector_num_layers: int = 3
+    fusion: str = "add"
+    pose_head: DiffusionHeadConfig = field(default_factory=pose_head_default)
+
+    def validate(self, horizon: int) -> None:
+        if not isinstance(self.n_cond_steps, int) or self.n_cond_steps < 1:
+            raise ValueError(
+                f"interaction.n_cond_steps (N) must be an integer >= 1, got {self.n_cond_steps!r}"
+            )
+        if self.pose_loss_weight < 0:
+            raise ValueError(f"interaction.pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
+        for name in ("action_noise_std", "translation_noise_std", "rotation_noise_std"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"interaction.{name} must be >= 0, got {getattr(self, name)}")
+        if self.projector not in PROJECTORS:
+            raise ValueError(
+                f"interaction.projector must be one of {sorted(PROJECTORS)}, got {self.projector!r}"
+            )
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"interaction.fusion must be one of {sorted(FUSIONS)}, got {self.fusion!r}")
+        if self.projector_num_layers < 1:
+            raise ValueError(
+                f"interaction.projector_num_layers must be >= 1, got {self.projector_num_layers}"
+            )
+        self.pose_head.validate(horizon, "interaction.pose_head")
+
+
+# --------------------------------------------------------------------------------------------
+# Training window
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ChunkWindow:
+    """Frame offsets (relative to the current frame t) of one X- training sample.
+
+    Conditions are ``[t-N, t)``; targets are ``[t + target_start, t + target_start + H)`` where
+    ``target_start = 1 - n_obs_steps`` (DP3 and LeRobot's diffusion policy predict from the first
+    observation frame). Both are cut from one contiguous window that the data loader fetches for
+    ``action`` and ``observation.object_pose``.
+    """
+
+    n_cond_steps: int
+    target_start: int
+    horizon: int
+
+    @property
+    def start(self) -> int:
+        return min(-self.n_cond_steps, self.target_start)
+
+    @property
+    def indices(self) -> list[int]:
+        """Frame offsets to load: ``range(start, target_start + horizon)``."""
+        return list(range(self.start, self.target_start + self.horizon))
+
+    def split(self, window: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, W, D) window -> (past (B, N, D), target (B, H, D))."""
+        if window.shape[1] != len(self.indices):
+            raise ValueError(
+                f"expected a window of {len(self.indices)} frames (offsets {self.start}..{self.indices[-1]}), got "
+                f"{window.shape[1]}: the dataset was not loaded with this policy's delta indices"
+            )
+        c0 = -self.n_cond_steps - self.start
+        t0 = self.target_start - self.start
+        return window[:, c0 : c0 + self.n_cond_steps], window[:, t0 : t0 + self.horizon]
+
+    def has_past(self, is_pad: Tensor) -> Tensor:
+        """(B, W) padding flags -> (B,) True where no conditional step falls outside the episode."""
+        past_pad, _ = self.split(is_pad.unsqueeze(-1))
+        return ~past_pad.squeeze(-1).any(dim=1)
+
+
+# --------------------------------------------------------------------------------------------
+# phi and Cond
+# --------------------------------------------------------------------------------------------
+
+
+class MLPProjector(nn.Module):
+    """phi: an MLP on the flattened chunk. (B, N, D) -> (B, out_dim)."""
+
+    def __init__(self, n_steps: int, step_dim: int, out_dim: int, hidden_dim: int, num_layers: int):
+        super().__init__()
+        dims = [n_steps * step_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
+        layers: list[nn.Module] = []
+        for i in range(num_layers):
+            layers.append(nn.Linear(dims[i], dims[i + 1]))
+            if i < num_layers - 1:
+                layers.append(nn.Mish())
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, chunk: Tensor) -> Tensor:
+        return self.net(chunk.flatten(start_dim=1))
+
+
+PROJECTORS = {"mlp": MLPProjector}
+
+
+class AddFusion(nn.Module):
+    """Cond by element-wise addition: F_vis + phi(chunk) where a past exists, F_vis alone elsewhere."""
+
+    def forward(self, f_vis: Tensor, cond_feature: Tensor, has_past: Tensor) -> Tensor:
+        """f_vis, cond_feature: (B, C); has_past: (B,) bool -> (B, C)."""
+        return f_vis + cond_feature * has_past.to(f_vis.dtype).unsqueeze(-1)
+
+
+FUSIONS = {"add": AddFusion}
+
+
+def pose_noise_std(pose_dim: int, translation_std: float, rotation_std: float) -> Tensor:
+    """(pose_dim,) per-dimension noise std: translation std on [tx,ty,tz], rotation std on r6d, per object."""
+    per_object = torch.tensor([translation_std] * 3 + [rotation_std] * (POSE_DIM - 3))
+    return per_object.repeat(num_objects(pose_dim))
+
+
+# --------------------------------------------------------------------------------------------
+# The interaction module
+# --------------------------------------------------------------------------------------------
+
+
+class PoseActionInteraction(nn.Module):
+    """Everything an X- policy adds to its base: phi_a, phi_p, Cond, the pose head and the history.
+
+    Args:
+        config: the interaction settings.
+        action_dim: size of one action.
+        pose_dim: 9n, size of one pose vector.
+        feature_dim: size of F_vis (the base policy's global condition).
+        horizon: H, length of the predicted pose chunk (same as the action chunk).
+    """
+
+    def __init__(
+        self, config: InteractionConfig, action_dim: int, pose_dim: int, feature_dim: int, horizon: int
+    ):
+        super().__init__()
+        num_objects(pose_dim)  # raises a clear error if not 9n
+        self.config = config
+        self.action_dim = action_dim
+        self.pose_dim = pose_dim
+        n = config.n_cond_steps
+        projector = PROJECTORS[config.projector]
+        hidden, layers = config.projector_hidden_dim, config.projector_num_layers
+        self.phi_a = projector(n, pose_dim, feature_dim, hidden, layers)  # past poses -> action branch
+        self.phi_p = projector(n, action_dim, feature_dim, hidden, layers)  # past actions -> pose branch
+        self.fuse = FUSIONS[config.fusion]()
+        self.pose_head = DiffusionChunkHead(pose_dim, horizon, feature_dim, config.pose_head)
+        self.register_buffer(
+            "pose_noise_std",
+            pose_noise_std(pose_dim, config.translation_noise_std, config.rotation_noise_std),
+            persistent=False,
+        )
+        self.history = ChunkHistory(n)
+
+    def conditions(
+        self, f_vis: Tensor, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Cond_a(phi_a(P_prev), F_vis) and Cond_p(phi_p(A_prev), F_vis).
+
+        Args:
+            f_vis: (B, C) visual feature of the base policy.
+            past_actions: (B, N, action_dim); past_poses: (B, N, pose_dim); has_past: (B,) bool.
+        Returns:
+            (action-branch condition (B, C), pose-branch condition (B, C)).
+        """
+        cond_action = self.fuse(f_vis, self.phi_a(past_poses), has_past)
+        cond_pose = self.fuse(f_vis, self.phi_p(past_actions), has_past)
+        return cond_action, cond_pose
+
+    def augment(self, past_actions: Tensor, past_poses: Tensor) -> tuple[Tensor, Tensor]:
+        """Condition-noise augmentation of ground-truth past chunks (training only).
+
+        At inference the conditions are the policy's own, imperfect predictions; noise on the
+        ground truth in training keeps the branches from trusting them blindly.
+        """
+        noisy_actions = past_actions + torch.randn_like(past_actions) * self.config.action_noise_std
+        noisy_poses = past_poses + torch.randn_like(past_poses) * self.pose_noise_std.to(past_poses.dtype)
+        return noisy_actions, noisy_poses
+
+    def training_conditions(
+        self, f_vis: Tensor, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """:meth:`conditions` on noise-augmented ground-truth past chunks."""
+        past_actions, past_poses = self.augment(past_actions, past_poses)
+        return self.conditions(f_vis, past_actions, past_poses, has_past)
+
+    def inference_conditions(self, f_vis: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`conditions` on the history of executed chunks (zeros / no past after reset)."""
+        past_actions, past_poses, has_past = self.history.condition(
+            f_vis.shape[0], self.action_dim, self.pose_dim, f_vis.device, f_vis.dtype
+        )
+        return self.conditions(f_vis, past_actions, past_poses, has_past)
+
+    def joint_loss(self, loss_action: Tensor, loss_pose: Tensor) -> Tensor:
+        """L = L_action + lambda * L_pose, per sample (B,)."""
+        return loss_action + self.config.pose_loss_weight * loss_pose

@@ -1,0 +1,23 @@
+"""Pre/post-processors of `x_dp3`: dp3's, plus normalisation of the object-pose training target."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline
+
+from lerobot_ximitator.core.interaction import OBJECT_POSE
+from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
+from lerobot_ximitator.processing import make_point_cloud_pre_post_processors
+
+
+def make_x_dp3_pre_post_processors(
+    config: XDP3Config, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    return make_point_cloud_pre_post_processors(
+        config, dataset_stats, extra_features={OBJECT_POSE: config.pose_feature}
+    )

@@ -5,6 +5,7 @@ the policy types ``dp3`` and ``x_dp3`` and the env type ``x_metaworld``, and ins
 data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 """
 
+from lerobot_ximitator import processing as _processing  # noqa: F401  (registers the normaliser step)
 from lerobot_ximitator.data import windows as _windows
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config

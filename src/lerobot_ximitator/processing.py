@@ -2,10 +2,11 @@
 
 Normalisation choice (all MIN_MAX to [-1, 1], as DP3 does, with two deliberate changes):
 
-* ``observation.point_cloud``: LeRobot computes stats per point index, shape (P, C), which means
-  nothing after farthest point sampling (the order of points is arbitrary). The stats are reduced
-  over the points to one min/max per channel (x, y, z[, r, g, b]), so the cloud is scaled as a
-  whole and keeps its geometry up to a per-axis scale.
+* ``observation.point_cloud``: one min/max per channel (x, y, z[, r, g, b]) over all points, so
+  the cloud is scaled as a whole and keeps its geometry up to a per-axis scale. Per-point-index
+  stats, shape (P, C), would mean nothing after farthest point sampling (the order of points is
+  arbitrary); LeRobot 0.6.1 already pools them to (C,), and stats of shape (P, C) (other LeRobot
+  versions, hand-made stats) are pooled here.
 * ``observation.object_pose``: translations are min-max scaled per axis (with a range of at least
   ``MIN_TRANSLATION_RANGE`` metres, so an object that never moves along an axis does not blow up);
   the 6-d rotation entries get min = -1, max = 1, which makes their normalisation the identity: they

@@ -31,6 +31,7 @@ class InteractionConfig:
     Args:
         n_cond_steps: N, the length of the previous action / pose chunk that conditions the other
             branch. Independent of the horizon and of ``n_action_steps`` (the history is rolling).
+        pose_head: size and noise schedule of the lightweight pose diffusion head.
         pose_loss_weight: lambda in L = L_action + lambda * L_pose.
         action_noise_std: std of the Gaussian noise added to the ground-truth past ACTION chunk in
             training, in normalised action units (actions are min-max normalised to [-1, 1], so 0.05
@@ -44,7 +45,6 @@ class InteractionConfig:
         projector_num_layers: number of Linear layers of phi (the paper's X-DP3 uses 3).
         fusion: the Cond operator; "add" = F_vis + phi(chunk) (X-DP3). Concatenation and readout
             tokens (X-ACT, X-RISE) will be added as further values.
-        pose_head: size and noise schedule of the lightweight pose diffusion head.
     """
 
     n_cond_steps: int = 8

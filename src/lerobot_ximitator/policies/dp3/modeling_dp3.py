@@ -182,13 +182,13 @@ class DP3Policy(PreTrainedPolicy):
             self._ema.restore(params)
         self._ema_applied = on
 
-    def _save_pretrained(self, save_directory: Path) -> None:
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
         """Save the EMA weights when EMA is on (what DP3 evaluates); the raw ones are kept in memory."""
         was_applied = self._ema_applied
         if self._ema is not None:
             self._apply_ema(True)
         try:
-            super()._save_pretrained(save_directory)
+            super()._save_pretrained(save_directory, state_dict=state_dict)
         finally:
             if self._ema is not None:
                 self._apply_ema(was_applied)

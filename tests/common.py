@@ -1,0 +1,63 @@
+"""Small builders shared by the policy tests."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_ximitator.core.diffusion_head import DiffusionHeadConfig
+from lerobot_ximitator.core.interaction import InteractionConfig
+from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
+from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy
+from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
+from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
+
+P, DS, DA = 64, 4, 4
+
+
+def features(pose_dim: int | None = 9) -> dict[str, PolicyFeature]:
+    f = {
+        "observation.point_cloud": PolicyFeature(type=FeatureType.STATE, shape=(P, 3)),
+        "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(DS,)),
+    }
+    if pose_dim is not None:
+        f["observation.object_pose"] = PolicyFeature(type=FeatureType.STATE, shape=(pose_dim,))
+    return f
+
+
+def small_head() -> DiffusionHeadConfig:
+    return DiffusionHeadConfig(down_dims=(32, 64), diffusion_step_embed_dim=32, num_inference_steps=4)
+
+
+def make_policy(kind: str, pose_dim: int = 9, **overrides):
+    out = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(DA,))}
+    common = dict(output_features=out, device="cpu", action_head=small_head(), **overrides)
+    if kind == "dp3":
+        return DP3Policy(DP3Config(input_features=features(None), **common))
+    inter = overrides.pop("interaction", None) or InteractionConfig(pose_head=small_head())
+    common.pop("interaction", None)
+    return XDP3Policy(XDP3Config(input_features=features(pose_dim), interaction=inter, **common))
+
+
+def train_batch(policy, batch_size: int = 4, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    w = len(cfg.action_delta_indices)
+    b = {
+        "observation.point_cloud": torch.rand(batch_size, cfg.n_obs_steps, P, 3, generator=g) * 2 - 1,
+        "observation.state": torch.rand(batch_size, cfg.n_obs_steps, DS, generator=g) * 2 - 1,
+        "action": torch.rand(batch_size, w, DA, generator=g) * 2 - 1,
+        "action_is_pad": torch.zeros(batch_size, w, dtype=torch.bool),
+    }
+    if hasattr(cfg, "pose_feature"):
+        b["observation.object_pose"] = torch.rand(batch_size, w, cfg.pose_dim, generator=g) * 2 - 1
+        b["observation.object_pose_is_pad"] = torch.zeros(batch_size, w, dtype=torch.bool)
+    return b
+
+
+def env_obs(batch_size: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "observation.point_cloud": torch.rand(batch_size, P, 3, generator=g),
+        "observation.state": torch.rand(batch_size, DS, generator=g),
+    }

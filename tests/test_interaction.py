@@ -1,0 +1,65 @@
+import torch
+
+from lerobot_ximitator.core.interaction import AddFusion, ChunkWindow, InteractionConfig, PoseActionInteraction, pose_noise_std
+
+
+def test_window_indices_and_split_follow_design_time_indexing():
+    w = ChunkWindow(n_cond_steps=8, target_start=-1, horizon=16)  # X-DP3 defaults
+    assert w.indices == list(range(-8, 15))
+    frames = torch.tensor(w.indices).reshape(1, -1, 1)
+    past, target = w.split(frames)
+    assert past.flatten().tolist() == list(range(-8, 0))  # action[t-N .. t-1]
+    assert target.flatten().tolist() == list(range(-1, 15))  # from the first obs frame, H steps
+
+
+def test_window_when_n_is_shorter_than_the_observation_offset():
+    w = ChunkWindow(n_cond_steps=1, target_start=-2, horizon=8)
+    past, target = w.split(torch.tensor(w.indices).reshape(1, -1, 1))
+    assert past.flatten().tolist() == [-1] and target.flatten().tolist() == list(range(-2, 6))
+
+
+def test_padded_window_gives_no_past_sample():
+    w = ChunkWindow(4, -1, 8)
+    is_pad = torch.zeros(3, len(w.indices), dtype=torch.bool)
+    is_pad[1, 0] = True  # conditional step before the episode start
+    is_pad[2, -1] = True  # only a target step after the episode end: still has a past
+    assert w.has_past(is_pad).tolist() == [True, False, True]
+
+
+def test_add_fusion_degrades_to_f_vis_without_past():
+    f_vis, feat = torch.randn(2, 5), torch.randn(2, 5)
+    out = AddFusion()(f_vis, feat, torch.tensor([True, False]))
+    assert torch.allclose(out[0], f_vis[0] + feat[0]) and torch.equal(out[1], f_vis[1])
+
+
+def test_no_past_conditions_do_not_depend_on_the_chunks():
+    inter = PoseActionInteraction(InteractionConfig(n_cond_steps=4), action_dim=4, pose_dim=9, feature_dim=32, horizon=16)
+    f_vis = torch.randn(2, 32)
+    no_past = torch.zeros(2, dtype=torch.bool)
+    a1, p1 = inter.conditions(f_vis, torch.randn(2, 4, 4), torch.randn(2, 4, 9), no_past)
+    a2, p2 = inter.conditions(f_vis, torch.randn(2, 4, 4), torch.randn(2, 4, 9), no_past)
+    assert torch.equal(a1, f_vis) and torch.equal(a1, a2) and torch.equal(p1, p2)
+    with_past = torch.ones(2, dtype=torch.bool)
+    a3, _ = inter.conditions(f_vis, torch.randn(2, 4, 4), torch.randn(2, 4, 9), with_past)
+    assert not torch.allclose(a3, f_vis)
+
+
+def test_condition_noise_has_configured_std_per_part():
+    cfg = InteractionConfig(action_noise_std=0.05, translation_noise_std=0.2, rotation_noise_std=0.1)
+    std = pose_noise_std(18, 0.2, 0.1)
+    assert torch.allclose(std, torch.tensor(([0.2] * 3 + [0.1] * 6) * 2))
+    inter = PoseActionInteraction(cfg, 4, 18, 16, 16)
+    torch.manual_seed(0)
+    a, p = inter.augment(torch.zeros(4000, 8, 4), torch.zeros(4000, 8, 18))
+    assert abs(a.std().item() - 0.05) < 0.002
+    assert abs(p[..., :3].std().item() - 0.2) < 0.005 and abs(p[..., 3:9].std().item() - 0.1) < 0.003
+
+
+def test_pose_head_is_lighter_than_dp3_action_head():
+    from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, DiffusionHeadConfig
+
+    inter = PoseActionInteraction(InteractionConfig(), 4, 9, 256, 16)
+    action_head = DiffusionChunkHead(4, 16, 256, DiffusionHeadConfig())
+    n_pose = sum(p.numel() for p in inter.pose_head.parameters())
+    n_action = sum(p.numel() for p in action_head.parameters())
+    assert n_pose < n_action / 3

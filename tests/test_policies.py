@@ -1,0 +1,210 @@
+import pytest
+import torch
+from common import DA, env_obs, make_policy, train_batch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_ximitator.core.interaction import InteractionConfig
+from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
+from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
+from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
+
+
+@pytest.mark.parametrize("kind", ["dp3", "x_dp3"])
+def test_losses_are_finite_and_reported(kind):
+    policy = make_policy(kind)
+    loss, info = policy.forward(train_batch(policy))
+    assert torch.isfinite(loss) and loss.ndim == 0
+    assert "loss_action" in info
+    if kind == "x_dp3":
+        assert set(info) == {"loss_action", "loss_pose"}
+        assert loss.item() == pytest.approx(info["loss_action"] + info["loss_pose"], rel=1e-5)
+    per_sample, _ = policy.forward(train_batch(policy), reduction="none")
+    assert per_sample.shape == (4,)
+
+
+def test_padded_conditions_make_no_past_samples_in_training():
+    policy = make_policy("x_dp3")
+    policy.interaction.augment = lambda a, p: (a, p)  # no noise: compare exactly
+    seen = {}
+    orig = policy.interaction.conditions
+
+    def spy(f_vis, pa, pp, has_past):
+        seen["has_past"] = has_past.clone()
+        return orig(f_vis, pa, pp, has_past)
+
+    policy.interaction.conditions = spy
+    batch = train_batch(policy)
+    batch["action_is_pad"][1, 0] = True
+    batch["observation.object_pose_is_pad"][2, 3] = True
+    policy.forward(batch)
+    assert seen["has_past"].tolist() == [True, False, False, True]
+
+
+@pytest.mark.parametrize("kind", ["dp3", "x_dp3"])
+def test_tiny_overfit_loss_falls(kind):
+    torch.manual_seed(0)
+    policy = make_policy(kind)
+    batch = train_batch(policy, batch_size=8)
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+
+    def eval_loss():
+        torch.manual_seed(123)  # same noise / timesteps for the before and after measurement
+        with torch.no_grad():
+            return policy.forward(batch)[0].item()
+
+    before = eval_loss()
+    for _ in range(100):
+        loss, _ = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = eval_loss()
+    assert after < 0.6 * before, (before, after)
+
+
+@pytest.mark.parametrize("kind", ["dp3", "x_dp3"])
+@pytest.mark.parametrize("batch_size", [1, 3])
+def test_select_action_shapes(kind, batch_size):
+    policy = make_policy(kind).eval()
+    for step in range(10):
+        action = policy.select_action(env_obs(batch_size, seed=step))
+        assert action.shape == (batch_size, DA)
+        assert torch.isfinite(action).all()
+    if kind == "x_dp3":
+        assert policy.current_pose.shape == (batch_size, 9)
+        assert policy.interaction.history.num_filled.tolist() == [8] * batch_size
+
+
+def test_x_dp3_history_first_chunk_has_no_past_then_conditions_on_executed_steps():
+    policy = make_policy("x_dp3").eval()
+    seen = []
+    orig = policy.interaction.conditions
+    policy.interaction.conditions = lambda f, a, p, h: (seen.append((a.clone(), p.clone(), h.clone())), orig(f, a, p, h))[1]
+    actions = [policy.select_action(env_obs(2, seed=s)) for s in range(9)]
+    assert len(seen) == 2 and not seen[0][2].any() and seen[1][2].all()
+    # the condition of chunk 2 is exactly the (normalised) actions executed in chunk 1
+    assert torch.allclose(seen[1][0], torch.stack(actions[:8], dim=1))
+    policy.reset()
+    policy.select_action(env_obs(2))
+    assert not seen[2][2].any()
+
+
+def test_batch_rows_do_not_interfere():
+    policy = make_policy("x_dp3").eval()
+    obs_a, obs_b, obs_c = env_obs(1, 1), env_obs(1, 2), env_obs(1, 3)
+    cat = lambda x, y: {k: torch.cat([x[k], y[k]]) for k in x}  # noqa: E731
+
+    def run(other):
+        policy.reset()
+        torch.manual_seed(0)
+        return torch.stack([policy.select_action(cat(obs_a, other)) for _ in range(12)])
+
+    first, second = run(obs_b), run(obs_c)
+    assert torch.allclose(first[:, 0], second[:, 0], atol=1e-5)
+    assert not torch.allclose(first[:, 1], second[:, 1])
+
+
+def test_n_action_steps_different_from_n():
+    policy = make_policy("x_dp3", n_action_steps=3).eval()
+    for s in range(7):
+        policy.select_action(env_obs(2, seed=s))
+    assert policy.interaction.history.num_filled.tolist() == [8, 8]  # 3 chunks x 3 steps, capped at N
+    policy = make_policy("x_dp3", n_action_steps=12, interaction=InteractionConfig(n_cond_steps=4)).eval()
+    policy.select_action(env_obs(1))
+    assert policy.interaction.history.num_filled.tolist() == [4]
+
+
+@pytest.mark.parametrize("kind", ["dp3", "x_dp3"])
+def test_save_and_load_give_identical_actions(kind, tmp_path):
+    policy = make_policy(kind)
+    policy.forward(train_batch(policy))
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    assert (tmp_path / "model.safetensors").exists()
+    loaded = type(policy).from_pretrained(tmp_path)
+    assert type(loaded.config) is type(policy.config)
+    outs = []
+    for p in (policy, loaded):
+        p.reset()
+        torch.manual_seed(7)
+        outs.append(torch.stack([p.select_action(env_obs(2, seed=s)) for s in range(10)]))
+    assert torch.equal(outs[0], outs[1])
+
+
+def test_ema_is_saved_and_used_in_eval(tmp_path):
+    policy = make_policy("dp3")
+    opt = torch.optim.SGD(policy.parameters(), lr=0.5)
+    for _ in range(3):
+        loss, _ = policy.forward(train_batch(policy))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        policy.update()
+    raw = {k: v.clone() for k, v in policy.state_dict().items()}
+    policy.eval()
+    ema = {k: v.clone() for k, v in policy.state_dict().items()}
+    assert any(not torch.equal(raw[k], ema[k]) for k in raw)
+    policy.train()
+    assert all(torch.equal(raw[k], v) for k, v in policy.state_dict().items())
+    policy.save_pretrained(tmp_path)
+    assert all(torch.equal(raw[k], v) for k, v in policy.state_dict().items())  # saving leaves training weights
+    loaded = type(policy).from_pretrained(tmp_path)
+    assert all(torch.equal(ema[k], v) for k, v in loaded.state_dict().items())
+
+
+# --- bad input -------------------------------------------------------------------------------
+
+
+def test_missing_object_pose_names_the_feature_and_the_fix():
+    from common import features
+
+    cfg = XDP3Config(input_features=features(None), output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))})
+    with pytest.raises(ValueError, match=r"observation\.object_pose.*lerobot-ximitator-record"):
+        XDP3Policy(cfg)
+
+
+def test_pose_length_not_multiple_of_nine():
+    with pytest.raises(ValueError, match=r"9\*n"):
+        make_policy("x_dp3", pose_dim=10)
+
+
+@pytest.mark.parametrize("key", ["observation.object_pose", "observation.point_cloud"])
+def test_nan_in_forward_is_a_clear_error(key):
+    policy = make_policy("x_dp3")
+    batch = train_batch(policy)
+    batch[key][0, 1, 2] = float("nan")
+    with pytest.raises(ValueError, match=key.replace(".", r"\.") + ".*NaN"):
+        policy.forward(batch)
+
+
+def test_nan_point_cloud_at_inference_is_a_clear_error():
+    policy = make_policy("x_dp3").eval()
+    obs = env_obs(2)
+    obs["observation.point_cloud"][1, 0, 0] = float("inf")
+    with pytest.raises(ValueError, match="NaN or inf"):
+        policy.select_action(obs)
+
+
+def test_env_point_cloud_shape_mismatch_is_a_clear_error():
+    policy = make_policy("x_dp3").eval()
+    obs = env_obs(1)
+    obs["observation.point_cloud"] = torch.rand(1, 128, 3)
+    with pytest.raises(ValueError, match=r"trained on \(64, 3\)"):
+        policy.select_action(obs)
+
+
+@pytest.mark.parametrize("bad", [0, 16, -1])
+def test_n_action_steps_out_of_range_is_a_config_error(bad):
+    with pytest.raises(ValueError, match="n_action_steps"):
+        DP3Config(n_action_steps=bad)
+
+
+@pytest.mark.parametrize("bad", [0, -3])
+def test_n_cond_steps_out_of_range_is_a_config_error(bad):
+    with pytest.raises(ValueError, match="n_cond_steps"):
+        XDP3Config(interaction=InteractionConfig(n_cond_steps=bad))
+
+
+def test_horizon_incompatible_with_unet_is_a_config_error():
+    with pytest.raises(ValueError, match="divisible"):
+        DP3Config(horizon=10, n_action_steps=4)

@@ -1,0 +1,63 @@
+"""End to end through the stock command line: lerobot-train --policy.type=x_dp3 on a tiny dataset."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tiny_dataset import make_tiny_dataset
+
+from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+
+
+def tiny_train_args(dataset_root: Path, output_dir: Path, policy_type: str, steps: int = 4) -> list[str]:
+    return [
+        str(LEROBOT_TRAIN),
+        f"--policy.type={policy_type}",
+        "--dataset.repo_id=local/tiny",
+        f"--dataset.root={dataset_root}",
+        f"--output_dir={output_dir}",
+        f"--steps={steps}",
+        "--batch_size=4",
+        f"--save_freq={steps}",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--policy.action_head.down_dims=[32,64]",
+        "--policy.action_head.num_inference_steps=2",
+    ]
+
+
+@pytest.mark.slow
+def test_lerobot_train_x_dp3_then_select_action(tmp_path):
+    root = tmp_path / "ds"
+    make_tiny_dataset(root, num_episodes=2, episode_length=20)
+    out = tmp_path / "train"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run(
+        tiny_train_args(root, out, "x_dp3") + ["--policy.interaction.n_cond_steps=4"],
+        env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "loss_pose" in proc.stdout + proc.stderr  # lerobot-train logs the policy's loss parts
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    assert (ckpt / "model.safetensors").exists()
+    assert (ckpt / "policy_preprocessor.json").exists()
+
+    policy = XDP3Policy.from_pretrained(ckpt)
+    assert policy.config.interaction.n_cond_steps == 4
+    assert policy.config.pose_dim == 9 and "observation.object_pose" not in policy.config.input_features
+
+    from lerobot.policies.factory import make_pre_post_processors
+
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    obs = {"observation.point_cloud": torch.rand(1, 64, 3) * 0.1, "observation.state": torch.rand(1, 4)}
+    for _ in range(3):
+        action = post(policy.select_action(pre(dict(obs))))
+        assert action.shape == (1, 4) and torch.isfinite(action).all()

@@ -1,0 +1,173 @@
+"""Pose diagnostics: the paper's per-step pose-error curves, from a rollout in the simulator.
+
+At every env step an X- policy has predicted the target objects' pose for the current frame
+(``policy.current_pose``, from its own pose branch; no estimator runs). This compares it with the
+simulator's ground truth (``info["object_pose"]`` of the ``x_metaworld`` env, never shown to the
+policy) in centimetres and degrees, and saves:
+
+* ``pose_errors.json``: per episode, per step translation error (cm) and rotation error (deg) for
+  every object, the predicted and true poses, and whether the episode succeeded;
+* ``pose_errors.png``: the error curves over each episode;
+* ``pose_trajectories.png``: predicted vs true object positions (x, y, z) over the first episode.
+
+Takes the same flags as ``lerobot-eval``::
+
+    lerobot-ximitator-pose-eval --policy.path=outputs/.../pretrained_model --env.type=x_metaworld \
+        --env.task=reach-v3 --eval.n_episodes=2 --eval.batch_size=2 --output_dir=outputs/pose_eval
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.configs import parser
+from lerobot.configs.eval import EvalPipelineConfig
+from lerobot.envs.factory import make_env, make_env_pre_post_processors
+from lerobot.envs.utils import preprocess_observation
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.utils import init_logging
+
+from lerobot_ximitator.pose import rotation_error, translation_error
+from lerobot_ximitator.processing import unnormalize_pose
+
+GT_POSE_KEY = "object_pose"
+
+
+def _info_pose(info: dict, num_envs: int) -> np.ndarray:
+    if GT_POSE_KEY not in info:
+        raise KeyError(
+            f"the env's info has no '{GT_POSE_KEY}': pose diagnostics need the ground truth, which the "
+            "x_metaworld env provides (--env.type=x_metaworld)"
+        )
+    return np.asarray(info[GT_POSE_KEY], dtype=np.float32).reshape(num_envs, -1)
+
+
+def rollout_pose_errors(policy, env, preprocessor, postprocessor, env_preprocessor, env_postprocessor, seed: int) -> list[dict]:
+    """Run one batch of episodes; return per-row records of predicted and true poses and errors."""
+    if not hasattr(policy, "interaction"):
+        raise ValueError(f"policy type '{policy.name}' has no pose branch: pose diagnostics need an X- policy")
+    n = env.num_envs
+    observation, info = env.reset(seed=[seed + i for i in range(n)])
+    policy.reset()
+    done = np.zeros(n, dtype=bool)
+    success = np.zeros(n, dtype=bool)
+    rows: list[dict] = [{"pred": [], "true": [], "trans_cm": [], "rot_deg": []} for _ in range(n)]
+    max_steps = env.call("_max_episode_steps")[0]
+    for _ in range(max_steps):
+        true_pose = _info_pose(info, n)
+        obs = preprocess_observation(observation)
+        obs["task"] = list(env.call("task"))
+        obs = preprocessor(env_preprocessor(obs))
+        with torch.inference_mode():
+            action = policy.select_action(obs)
+        action = env_postprocessor({"action": postprocessor(action)})["action"]
+        pred = unnormalize_pose(preprocessor, policy.current_pose.float().cpu()).numpy()
+        t_err = translation_error(torch.from_numpy(pred), torch.from_numpy(true_pose)).numpy() * 100
+        r_err = np.degrees(rotation_error(torch.from_numpy(pred).double(), torch.from_numpy(true_pose).double()).numpy())
+        for i in np.flatnonzero(~done):
+            rows[i]["pred"].append(pred[i].tolist())
+            rows[i]["true"].append(true_pose[i].tolist())
+            rows[i]["trans_cm"].append(t_err[i].tolist())
+            rows[i]["rot_deg"].append(r_err[i].tolist())
+        observation, _, terminated, truncated, info = env.step(action.cpu().numpy())
+        step_success = np.asarray(info.get("is_success", np.zeros(n)), dtype=bool).reshape(n)
+        success |= step_success & ~done
+        done |= np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)
+        if done.all():
+            break
+    for i, row in enumerate(rows):
+        row["success"] = bool(success[i])
+    return rows
+
+
+def plot_pose_errors(episodes: list[dict], out_dir: Path) -> tuple[Path, Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    for k, ep in enumerate(episodes):
+        t = np.asarray(ep["trans_cm"])
+        r = np.asarray(ep["rot_deg"])
+        for obj in range(t.shape[1]):
+            label = f"ep{k} obj{obj}" + (" (success)" if ep["success"] else "")
+            axes[0].plot(t[:, obj], label=label)
+            axes[1].plot(r[:, obj], label=label)
+    axes[0].set(title="translation error", xlabel="env step", ylabel="cm")
+    axes[1].set(title="rotation error (geodesic)", xlabel="env step", ylabel="degrees")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    errors_png = out_dir / "pose_errors.png"
+    fig.savefig(errors_png, dpi=120)
+    plt.close(fig)
+
+    ep = episodes[0]
+    pred, true = np.asarray(ep["pred"]), np.asarray(ep["true"])
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for axis, name in enumerate("xyz"):
+        for obj in range(pred.shape[1] // 9):
+            axes[axis].plot(true[:, 9 * obj + axis], "k-", label=f"true obj{obj}")
+            axes[axis].plot(pred[:, 9 * obj + axis], "--", label=f"predicted obj{obj}")
+        axes[axis].set(title=f"object {name} (episode 0)", xlabel="env step", ylabel="m")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    traj_png = out_dir / "pose_trajectories.png"
+    fig.savefig(traj_png, dpi=120)
+    plt.close(fig)
+    return errors_png, traj_png
+
+
+@parser.wrap()
+def pose_eval(cfg: EvalPipelineConfig) -> dict:
+    out_dir = Path(cfg.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=False)
+    env = next(iter(next(iter(envs.values())).values()))
+    policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)
+    policy.eval()
+    pre, post = make_pre_post_processors(
+        policy_cfg=cfg.policy,
+        pretrained_path=cfg.policy.pretrained_path,
+        preprocessor_overrides={
+            "device_processor": {"device": str(policy.config.device)},
+            "rename_observations_processor": {"rename_map": cfg.rename_map},
+        },
+    )
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg.env, policy_cfg=cfg.policy)
+    episodes: list[dict] = []
+    seed = cfg.seed or 0
+    while len(episodes) < cfg.eval.n_episodes:
+        episodes += rollout_pose_errors(policy, env, pre, post, env_pre, env_post, seed + len(episodes))
+    episodes = episodes[: cfg.eval.n_episodes]
+    env.close()
+    summary = {
+        "task": cfg.env.task,
+        "n_episodes": len(episodes),
+        "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "mean_translation_error_cm": float(np.mean([np.mean(e["trans_cm"]) for e in episodes])),
+        "mean_rotation_error_deg": float(np.mean([np.mean(e["rot_deg"]) for e in episodes])),
+    }
+    with open(out_dir / "pose_errors.json", "w") as f:
+        json.dump({"summary": summary, "episodes": episodes}, f)
+    errors_png, traj_png = plot_pose_errors(episodes, out_dir)
+    logging.info("pose diagnostics: %s", summary)
+    print(json.dumps(summary, indent=2))
+    print(f"pose error numbers: {out_dir / 'pose_errors.json'}\nplots: {errors_png}, {traj_png}")
+    return summary
+
+
+def main() -> None:
+    init_logging()
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    pose_eval()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,459 @@
+"""``lerobot-ximitator-record``: record MetaWorld scripted-expert demos as a LeRobotDataset v3.
+
+Every frame goes through the same env and observation builder as ``--env.type=x_metaworld``
+(:class:`~lerobot_ximitator.envs.x_metaworld.XMetaWorldEnv`), so a policy trained on the recording sees
+the same point clouds, images and states at evaluation time. Features:
+
+* ``observation.point_cloud``  float32 (P, 3) xyz or (P, 6) xyz+rgb, world frame
+* ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp+fingers or 4-d hand+gripper)
+* ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``)
+* ``observation.object_pose``  float32 (9n,) ground-truth target poses, names from ``pose_feature_names``
+* ``action``                   float32 (4,)  the (clipped) command sent at this frame
+* ``task``                     the task's language description
+
+``observation.*[t]`` is the state before ``action[t]`` is applied. Only successful episodes are kept
+(MetaWorld ``info["success"]`` at any step); an episode stops ``--steps_after_success`` steps after its
+first success or at the step cap. Episode ``k`` of a task is reset with seed ``--seed + k``
+(attempts that fail consume their seed), so a recording is a function of its arguments.
+
+The dataset is written to a temporary sibling of ``--dataset.root`` and renamed into place only after
+``finalize()``; an exception or Ctrl-C leaves nothing at the root and removes the temporary folder.
+
+Example::
+
+    lerobot-ximitator-record --task=assembly-v3 --num_episodes=10 --seed=0 \\
+        --dataset.repo_id=local/mw_assembly --dataset.root=data/mw_assembly
+"""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import contextlib  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import time  # noqa: E402
+import uuid  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.tasks import (  # noqa: E402
+    TASK_TARGETS,
+    XMETAWORLD_FPS,
+    default_episode_length,
+    expert_policy_name,
+    flat_tasks,
+    num_targets,
+)
+from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
+
+ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
+SIDECAR = "meta/x_metaworld.json"
+"""File (relative to the dataset root) recording the observation settings and recording arguments."""
+
+
+@dataclass
+class RecordDatasetConfig:
+    """Where and how the dataset is written.
+
+    Attributes:
+        repo_id: dataset id (``user/name``), also the Hub repo for ``--push_to_hub``.
+        root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``. Must not exist or be empty
+            (unless ``--overwrite=true``).
+        image_mode: ``video`` (mp4, LeRobot's default), ``image`` (PNG per frame) or ``none`` (no
+            ``observation.image`` feature, fastest).
+        vcodec: video codec for ``image_mode=video`` (LeRobot's default ``libsvtav1``; ``h264`` also works).
+        streaming_encoding: encode video while recording instead of from PNGs at each episode's end.
+        image_writer_threads: threads writing PNG frames in the background (0: synchronous).
+    """
+
+    repo_id: str = "local/x_metaworld"
+    root: str | None = None
+    image_mode: str = "video"
+    vcodec: str = "libsvtav1"
+    streaming_encoding: bool = False
+    image_writer_threads: int = 0
+
+
+@dataclass
+class RecordConfig:
+    """Arguments of ``lerobot-ximitator-record`` (draccus: ``--task=... --dataset.root=...``).
+
+    Attributes:
+        task: a v3 task, a difficulty group (``hard``...) or a comma-separated list. All tasks of one
+            dataset must have the same number of target objects (``observation.object_pose`` size).
+        num_episodes: successful episodes to keep per task.
+        seed: seed of the first attempt of each task; attempt k uses ``seed + k``.
+        max_attempts: attempts per task before giving up (default ``3 * num_episodes``).
+        episode_length: step cap per attempt; None = the task's default (same as the eval env's).
+        steps_after_success: frames still recorded after the first successful step.
+        obs: observation settings; evaluate with the same ``--env.obs.*``.
+        dataset: output settings.
+        push_to_hub: upload after a successful local write.
+        private: create the Hub repo private.
+        overwrite: replace a non-empty ``--dataset.root``.
+        progress: show a tqdm progress bar.
+    """
+
+    task: str = "assembly-v3"
+    num_episodes: int = 10
+    seed: int = 0
+    max_attempts: int | None = None
+    episode_length: int | None = None
+    steps_after_success: int = 5
+    obs: ObservationConfig = field(default_factory=ObservationConfig)
+    dataset: RecordDatasetConfig = field(default_factory=RecordDatasetConfig)
+    push_to_hub: bool = False
+    private: bool = False
+    overwrite: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.num_episodes < 1:
+            raise ValueError(f"num_episodes must be >= 1, got {self.num_episodes}")
+        if self.max_attempts is not None and self.max_attempts < 1:
+            raise ValueError(f"max_attempts must be >= 1, got {self.max_attempts}")
+        if self.steps_after_success < 0:
+            raise ValueError(f"steps_after_success must be >= 0, got {self.steps_after_success}")
+        if self.dataset.image_mode not in ("video", "image", "none"):
+            raise ValueError(
+                f"dataset.image_mode must be video, image or none, got {self.dataset.image_mode!r}"
+            )
+
+    @property
+    def tasks(self) -> list[str]:
+        """The expanded list of tasks (raises ValueError for unsupported names)."""
+        return flat_tasks(self.task)
+
+    @property
+    def attempts_per_task(self) -> int:
+        """Maximum number of attempts per task."""
+        return self.max_attempts if self.max_attempts is not None else 3 * self.num_episodes
+
+
+@dataclass
+class RecordSummary:
+    """What a recording produced."""
+
+    root: Path
+    kept: dict[str, int]
+    rejected: dict[str, int]
+    frames: int
+    wall_s: float
+    pushed: bool = False
+
+    @property
+    def frames_per_s(self) -> float:
+        """Kept frames per wall-clock second (simulation, rendering, rejected attempts, encoding, finalize)."""
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    def format(self) -> str:
+        """Human-readable summary."""
+        lines = ["Recording summary:"]
+        for task in self.kept:
+            lines.append(f"  {task}: kept {self.kept[task]} episodes, rejected {self.rejected[task]}")
+        lines.append(
+            f"  total: kept {sum(self.kept.values())}, rejected {sum(self.rejected.values())}, "
+            f"{self.frames} frames in {self.wall_s:.1f} s ({self.frames_per_s:.1f} frames/s)"
+        )
+        lines.append(f"  dataset: {self.root}" + (" (pushed to the Hub)" if self.pushed else ""))
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------
+# Features and episodes
+# --------------------------------------------------------------------------------------
+
+
+def dataset_features(cfg: RecordConfig, n_objects: int) -> dict[str, dict[str, Any]]:
+    """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame)."""
+    o = cfg.obs
+    feats: dict[str, dict[str, Any]] = {
+        "observation.point_cloud": {
+            "dtype": "float32",
+            "shape": (o.num_points, o.point_dim),
+            "names": o.point_names,
+        },
+        "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
+        "observation.object_pose": {
+            "dtype": "float32",
+            "shape": (POSE_DIM * n_objects,),
+            "names": pose_feature_names(n_objects, frame="world"),
+        },
+        "action": {"dtype": "float32", "shape": (4,), "names": list(ACTION_NAMES)},
+    }
+    if cfg.dataset.image_mode != "none":
+        feats["observation.image"] = {
+            "dtype": cfg.dataset.image_mode,
+            "shape": (o.image_height, o.image_width, 3),
+            "names": ["height", "width", "channels"],
+        }
+    return feats
+
+
+def _frame(
+    obs: dict[str, np.ndarray], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool
+) -> dict:
+    frame = {
+        "observation.point_cloud": obs["point_cloud"],
+        "observation.state": obs["agent_pos"],
+        "observation.object_pose": pose,
+        "action": action,
+        "task": task,
+    }
+    if with_image:
+        frame["observation.image"] = obs["pixels"]
+    return frame
+
+
+def run_expert_episode(
+    env: Any, policy: Any, seed: int, steps_after_success: int, with_image: bool = True
+) -> tuple[bool, list[dict]]:
+    """One scripted-expert attempt in an :class:`XMetaWorldEnv` (``terminate_on_success=False``).
+
+    Returns ``(success, frames)``; each frame holds the observation before its action, the action
+    actually sent (clipped to [-1, 1], float32 (4,)), the object pose, and the task description.
+    """
+    obs, info = env.reset(seed=seed)
+    frames: list[dict] = []
+    success_at: int | None = None
+    cap = env._max_episode_steps
+    for t in range(cap):
+        action = np.clip(np.asarray(policy.get_action(env.raw_obs), dtype=np.float32), -1.0, 1.0)
+        frames.append(_frame(obs, info["object_pose"], action, env.task_description, with_image))
+        obs, _, _, truncated, info = env.step(action)
+        if success_at is None and info["is_success"]:
+            success_at = t
+        if success_at is not None and t - success_at >= steps_after_success:
+            break
+        if truncated:
+            break
+    return success_at is not None, frames
+
+
+# --------------------------------------------------------------------------------------
+# Atomic output
+# --------------------------------------------------------------------------------------
+
+
+def _resolve_root(cfg: RecordConfig) -> Path:
+    if cfg.dataset.root is not None:
+        return Path(cfg.dataset.root).expanduser().absolute()
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return (Path(HF_LEROBOT_HOME) / cfg.dataset.repo_id).absolute()
+
+
+def _check_root(root: Path, overwrite: bool) -> None:
+    if root.exists() and not root.is_dir():
+        raise FileExistsError(f"--dataset.root {root} exists and is not a directory")
+    if root.is_dir() and any(root.iterdir()) and not overwrite:
+        raise FileExistsError(
+            f"--dataset.root {root} exists and is not empty; pass --overwrite=true to replace it, "
+            "or choose another root."
+        )
+
+
+def _install(tmp: Path, root: Path) -> None:
+    """Move the finished dataset ``tmp`` to ``root`` (replacing an empty or, if allowed, an old one)."""
+    if root.is_dir() and not any(root.iterdir()):
+        root.rmdir()
+    if root.exists():
+        old = root.parent / f".{root.name}.old-{uuid.uuid4().hex[:8]}"
+        os.replace(root, old)
+        os.replace(tmp, root)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, root)
+
+
+def temp_dirs_for(root: Path) -> list[Path]:
+    """Temporary recording folders a recording into ``root`` would use (for cleanup checks)."""
+    return sorted(root.parent.glob(f".{root.name}.recording-*"))
+
+
+def _hub_offline() -> bool:
+    from huggingface_hub import constants
+
+    env = os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
+    return env or bool(getattr(constants, "HF_HUB_OFFLINE", False))
+
+
+def push_dataset(repo_id: str, root: Path, private: bool = False) -> None:
+    """Push a finished local dataset to the Hub; raises RuntimeError (local copy untouched) on failure."""
+    later = (
+        f"The local dataset is kept at {root}. Push it later, online, with:\n"
+        f'  python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; '
+        f"LeRobotDataset('{repo_id}', root='{root}').push_to_hub()\""
+    )
+    if _hub_offline():
+        raise RuntimeError(f"Cannot push to the Hub: HF_HUB_OFFLINE is set. {later}")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    try:
+        LeRobotDataset(repo_id, root=root).push_to_hub(private=private)
+    except Exception as e:  # network, auth, ...
+        raise RuntimeError(f"Pushing {repo_id} to the Hub failed ({type(e).__name__}: {e}). {later}") from e
+
+
+# --------------------------------------------------------------------------------------
+# Recording
+# --------------------------------------------------------------------------------------
+
+
+def record(cfg: RecordConfig) -> RecordSummary:
+    """Record ``cfg.num_episodes`` successful expert episodes per task into ``--dataset.root``.
+
+    Raises FileExistsError before doing anything if the root is occupied (and not ``--overwrite``),
+    ValueError for unsupported tasks or mixed object counts, RuntimeError if no episode succeeded or
+    a requested push fails (the local dataset is then kept). Nothing is left at the root, and no
+    temporary folder remains, if recording fails or is interrupted.
+    """
+    import metaworld.policies
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
+
+    tasks = cfg.tasks
+    counts = {t: num_targets(t) for t in tasks}
+    if len(set(counts.values())) > 1:
+        raise ValueError(
+            "All tasks of one dataset must have the same number of target objects (observation.object_pose "
+            f"has a fixed size); got {counts}. Record them into separate datasets."
+        )
+    n_objects = next(iter(counts.values()))
+    root = _resolve_root(cfg)
+    _check_root(root, cfg.overwrite)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = root.parent / f".{root.name}.recording-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    with_image = cfg.dataset.image_mode != "none"
+
+    kept = dict.fromkeys(tasks, 0)
+    rejected = dict.fromkeys(tasks, 0)
+    frames_total = 0
+    t_start = time.perf_counter()
+    ds = None
+    env = None
+    try:
+        create_kwargs: dict[str, Any] = {}
+        if cfg.dataset.image_mode == "video":
+            from lerobot.configs.video import RGBEncoderConfig
+
+            create_kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec=cfg.dataset.vcodec)
+            create_kwargs["streaming_encoding"] = cfg.dataset.streaming_encoding
+        ds = LeRobotDataset.create(
+            repo_id=cfg.dataset.repo_id,
+            fps=XMETAWORLD_FPS,
+            features=dataset_features(cfg, n_objects),
+            root=tmp,
+            robot_type="sawyer",
+            use_videos=cfg.dataset.image_mode == "video",
+            image_writer_threads=cfg.dataset.image_writer_threads if with_image else 0,
+            **create_kwargs,
+        )
+        bar = tqdm(total=cfg.num_episodes * len(tasks), desc="episodes", unit="ep", disable=not cfg.progress)
+        for task in tasks:
+            env = XMetaWorldEnv(
+                task,
+                obs=cfg.obs,
+                episode_length=cfg.episode_length or default_episode_length(task),
+                terminate_on_success=False,
+            )
+            policy = getattr(metaworld.policies, expert_policy_name(task))()
+            for attempt in range(cfg.attempts_per_task):
+                if kept[task] >= cfg.num_episodes:
+                    break
+                ok, frames = run_expert_episode(
+                    env, policy, cfg.seed + attempt, cfg.steps_after_success, with_image
+                )
+                if not ok:
+                    rejected[task] += 1
+                    bar.set_postfix(task=task, rejected=sum(rejected.values()))
+                    continue
+                for frame in frames:
+                    ds.add_frame(frame)
+                ds.save_episode()
+                kept[task] += 1
+                frames_total += len(frames)
+                bar.update(1)
+                bar.set_postfix(
+                    task=task,
+                    rejected=sum(rejected.values()),
+                    fps=f"{frames_total / (time.perf_counter() - t_start):.0f}",
+                )
+            env.close()
+            env = None
+            if kept[task] < cfg.num_episodes:
+                print(
+                    f"WARNING: {task}: only {kept[task]}/{cfg.num_episodes} successful episodes in "
+                    f"{cfg.attempts_per_task} attempts (raise --max_attempts)."
+                )
+        bar.close()
+        if frames_total == 0:
+            raise RuntimeError("No successful expert episode: nothing to write.")
+        ds.finalize()
+        sidecar = {
+            "env_type": "x_metaworld",
+            "fps": XMETAWORLD_FPS,
+            "tasks": tasks,
+            "targets": {t: [str(s) for s in TASK_TARGETS[t]] for t in tasks},
+            "obs": cfg.obs.to_dict(),
+            "seed": cfg.seed,
+            "steps_after_success": cfg.steps_after_success,
+            "episode_length": {t: cfg.episode_length or default_episode_length(t) for t in tasks},
+            "kept": kept,
+            "rejected": rejected,
+        }
+        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=2))
+        images = tmp / "images"
+        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+            shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
+        _install(tmp, root)
+    except BaseException as e:
+        if env is not None:
+            with contextlib.suppress(Exception):
+                env.close()
+        if ds is not None:
+            # Finalize the half-written copy now, so its writer's __del__ cannot recreate files later.
+            with contextlib.suppress(Exception):
+                ds.finalize()
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(e, KeyboardInterrupt):
+            print(f"\nInterrupted: nothing was written to {root}.")
+        raise
+    summary = RecordSummary(root, kept, rejected, frames_total, time.perf_counter() - t_start)
+    if cfg.push_to_hub:
+        push_dataset(cfg.dataset.repo_id, root, private=cfg.private)
+        summary.pushed = True
+    return summary
+
+
+def _record_cli(cfg: RecordConfig) -> RecordSummary:
+    summary = record(cfg)
+    print(summary.format())
+    return summary
+
+
+def main() -> None:
+    """Console entry point ``lerobot-ximitator-record`` (``--help`` lists every option)."""
+    import sys
+
+    from lerobot.configs import parser
+
+    cli = parser.wrap()(_record_cli)
+    try:
+        cli()
+    except (FileExistsError, ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

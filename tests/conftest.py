@@ -1,0 +1,64 @@
+"""Shared test setup: offline Hub, headless MuJoCo, and cheap env/recorder fixtures."""
+
+from __future__ import annotations
+
+import os
+
+# Before anything imports huggingface_hub or mujoco.
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+RECORDED_TASK = "pick-place-v3"
+RECORDED_SEED = 3
+RECORDED_EPISODES = 2
+
+
+@pytest.fixture(scope="session")
+def recorded_dataset(tmp_path_factory: pytest.TempPathFactory):
+    """A finished 2-episode pick-place-v3 recording (video images), shared by the recorder tests.
+
+    Returns ``(RecordConfig, RecordSummary)``; the dataset lives at ``summary.root``.
+    """
+    from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
+
+    root = Path(tmp_path_factory.mktemp("recording")) / "pick_place"
+    cfg = RecordConfig(
+        task=RECORDED_TASK,
+        num_episodes=RECORDED_EPISODES,
+        seed=RECORDED_SEED,
+        progress=False,
+        dataset=RecordDatasetConfig(repo_id="local/test_pick_place", root=str(root)),
+    )
+    return cfg, record(cfg)
+
+
+@pytest.fixture()
+def mw_builder():
+    """Factory ``make(task, seed=0, **obs_kwargs) -> ObservationBuilder`` on a freshly reset env.
+
+    Everything it builds is closed at teardown.
+    """
+    from lerobot_ximitator.envs.observation import (
+        ObservationBuilder,
+        make_metaworld_env,
+        reset_metaworld_env,
+    )
+    from lerobot_ximitator.envs.observation_config import ObservationConfig
+
+    made = []
+
+    def make(task: str, seed: int = 0, **obs_kwargs):
+        env = make_metaworld_env(task)
+        reset_metaworld_env(env, seed)
+        builder = ObservationBuilder(env, task, ObservationConfig(**obs_kwargs))
+        made.append((env, builder))
+        return builder
+
+    yield make
+    for env, builder in made:
+        builder.close()
+        env.close()

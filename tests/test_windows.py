@@ -58,3 +58,21 @@ def test_make_dataset_loads_the_windows_through_lerobot(tiny):
     raw = tiny.hf_dataset.with_format("torch")["observation.object_pose"]
     expected = torch.stack([raw[min(max(12 + k, 0), 19)] for k in range(-8, 15)])
     assert torch.allclose(later["observation.object_pose"], expected)
+
+
+def test_fast_column_reads_return_exactly_what_lerobot_returns(tiny):
+    from lerobot.datasets.dataset_reader import DatasetReader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    dt = lerobot_factory.resolve_delta_timestamps(XDP3Config(), tiny.meta)
+    fast = LeRobotDataset("local/tiny", root=tiny.root, delta_timestamps=dt)
+    assert isinstance(fast.reader, windows.ColumnCachedDatasetReader)
+    slow = LeRobotDataset("local/tiny", root=tiny.root, delta_timestamps=dt)
+    slow.reader.__class__ = DatasetReader  # LeRobot's own read path
+    for i in range(len(fast)):
+        a, b = fast[i], slow[i]
+        assert a.keys() == b.keys()
+        for key, value in b.items():
+            if isinstance(value, torch.Tensor):
+                assert value.dtype == a[key].dtype and torch.equal(value, a[key]), (i, key)
+    assert set(fast.reader._column_cache) >= {"observation.point_cloud", "observation.object_pose", "action"}

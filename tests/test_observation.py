@@ -262,3 +262,26 @@ def test_bad_observation_config():
     with pytest.raises(ValueError, match="Camera"):
         env = make_metaworld_env("reach-v3")
         ObservationBuilder(env, "reach-v3", ObservationConfig(camera_name="nope"))
+
+
+def test_build_does_not_change_the_trajectory():
+    """``build()`` calls mj_forward; the simulated trajectory must be bit-identical with or without it."""
+    import metaworld.policies
+
+    from lerobot_ximitator.envs.tasks import expert_policy_name
+
+    finals = []
+    for observe in (False, True):
+        env = make_metaworld_env("stick-pull-v3")
+        raw = reset_metaworld_env(env, 1)
+        builder = ObservationBuilder(env, "stick-pull-v3") if observe else None
+        policy = getattr(metaworld.policies, expert_policy_name("stick-pull-v3"))()
+        for _ in range(60):
+            if builder is not None:
+                builder.build()
+            raw, *_ = env.step(np.clip(policy.get_action(raw), -1, 1))
+        finals.append(env.data.qpos.copy())
+        if builder is not None:
+            builder.close()
+        env.close()
+    np.testing.assert_array_equal(finals[0], finals[1])

@@ -258,8 +258,9 @@ def _check_root(root: Path, overwrite: bool) -> None:
         )
 
 
-def _install(tmp: Path, root: Path) -> None:
+def _install(tmp: Path, root: Path, overwrite: bool) -> None:
     """Move the finished dataset ``tmp`` to ``root`` (replacing an empty or, if allowed, an old one)."""
+    _check_root(root, overwrite)  # again: something may have appeared there while recording
     if root.is_dir() and not any(root.iterdir()):
         root.rmdir()
     if root.exists():
@@ -413,7 +414,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
         images = tmp / "images"
         if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
-        _install(tmp, root)
+        _install(tmp, root, cfg.overwrite)
     except BaseException as e:
         if env is not None:
             with contextlib.suppress(Exception):
@@ -434,6 +435,10 @@ def record(cfg: RecordConfig) -> RecordSummary:
 
 
 def _record_cli(cfg: RecordConfig) -> RecordSummary:
+    with contextlib.suppress(Exception):  # the per-episode "Map: ..." bars of `datasets` drown our own
+        from datasets.utils.logging import disable_progress_bar
+
+        disable_progress_bar()
     summary = record(cfg)
     print(summary.format())
     return summary

@@ -394,9 +394,9 @@ class ObservationBuilder:
             "object_pose": (9n,) float32}``; the arrays are fresh copies.
         """
         t0 = time.perf_counter()
-        # Positions (xpos, site/cam poses) must match qpos: MetaWorld's reset ends with mj_step calls
-        # that leave them one integration step behind. mj_forward leaves the trajectory unchanged
-        # (the solver warm start is only saved by mj_step).
+        # Positions (xpos, site/cam poses) must match qpos: MetaWorld's reset writes object qpos
+        # without recomputing them (assembly-v3's nut body is 18 cm off right after reset).
+        # mj_forward leaves the trajectory unchanged (the solver warm start is only saved by mj_step).
         mujoco.mj_forward(self.model, self.data)
         rgb, depth = self.render_rgbd()
         t1 = time.perf_counter()

@@ -16,8 +16,6 @@ Takes the same flags as ``lerobot-eval``::
         --env.task=reach-v3 --eval.n_episodes=2 --eval.batch_size=2 --output_dir=outputs/pose_eval
 """
 
-from __future__ import annotations
-
 import json
 import logging
 from pathlib import Path
@@ -123,7 +121,7 @@ def plot_pose_errors(episodes: list[dict], out_dir: Path) -> tuple[Path, Path]:
 
 
 @parser.wrap()
-def pose_eval(cfg: EvalPipelineConfig) -> dict:
+def pose_eval(cfg: EvalPipelineConfig) -> dict:  # no `from __future__ import annotations`: draccus reads the type
     out_dir = Path(cfg.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=False)

@@ -1,6 +1,12 @@
 import torch
 
-from lerobot_ximitator.core.interaction import AddFusion, ChunkWindow, InteractionConfig, PoseActionInteraction, pose_noise_std
+from lerobot_ximitator.core.interaction import (
+    AddFusion,
+    ChunkWindow,
+    InteractionConfig,
+    PoseActionInteraction,
+    pose_noise_std,
+)
 
 
 def test_window_indices_and_split_follow_design_time_indexing():

@@ -1,6 +1,7 @@
 import torch
 from common import make_policy
 
+from lerobot_ximitator.policies.x_dp3.processor_x_dp3 import make_x_dp3_pre_post_processors
 from lerobot_ximitator.processing import (
     MIN_TRANSLATION_RANGE,
     adapt_pose_stats,
@@ -8,7 +9,6 @@ from lerobot_ximitator.processing import (
     reduce_point_cloud_stats,
     unnormalize_pose,
 )
-from lerobot_ximitator.policies.x_dp3.processor_x_dp3 import make_x_dp3_pre_post_processors
 
 
 def stats():

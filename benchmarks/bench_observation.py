@@ -84,6 +84,14 @@ def main() -> None:
     print(f"raw step ms {_ms(lambda: xenv.mw_env.step(zero), args.n):7.2f}   (MetaWorld step only)")
     xenv.close()
 
+    from lerobot_ximitator.envs.x_metaworld import create_x_metaworld_envs
+
+    vec = create_x_metaworld_envs(args.task, n_envs=2, obs=cfg, episode_length=10**6)[args.task][0]
+    vec.reset(seed=[0, 1])
+    zeros = np.zeros((2, 4), dtype=np.float32)
+    print(f"vec2 step ms {_ms(lambda: vec.step(zeros), args.n // 2):6.2f}   (SyncVectorEnv, batch 2)")
+    vec.close()
+
     if args.record_episodes:
         from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
 

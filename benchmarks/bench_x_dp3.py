@@ -1,0 +1,409 @@
+"""Cost of X-DP3 relative to DP3 at the same dimensions, measured in one process.
+
+Builds ``dp3`` and ``x_dp3`` with default sizes (DP3 "simple" action head, default pose head,
+512 points, state 9, action 4, one object pose 9) on the CPU and reports, as absolute numbers
+and as the ratio x_dp3 / dp3:
+
+1. parameters;
+2. one training step at batch 64 (zero_grad + forward + backward + grad-clip + AdamW step);
+3. one predicted chunk at batch 1 in eval mode (``predict_action_chunk``; for x_dp3 it includes
+   the pose head), plus x_dp3's action path alone (F_vis + phi_a(P_prev) + action UNet), which is
+   all an action needs: the pose head conditions on F_vis and the PAST actions, so it can run in
+   parallel with, or after, the action is returned;
+4. data loading per batch of 64 from an on-disk LeRobotDataset with each policy's delta
+   timestamps (with lerobot_ximitator's per-feature window adapter), and for context x_dp3's
+   cost without the adapter (every observation key over the 23-frame window).
+
+Timings use time.perf_counter, warm-up runs first, the policies' repetitions are interleaved
+(A B A B ...) and the median is reported.
+
+    .venv/bin/python benchmarks/bench_x_dp3.py            # full run, writes benchmarks/results/x_dp3_vs_dp3.txt
+    .venv/bin/python benchmarks/bench_x_dp3.py --quick    # smoke run (prints only)
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import shlex
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import datasets
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
+
+import lerobot  # noqa: E402
+import lerobot.datasets.factory as lerobot_factory  # noqa: E402
+from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+from tiny_dataset import make_tiny_dataset  # noqa: E402
+
+import lerobot_ximitator  # noqa: E402, F401  (installs the per-feature window adapter)
+from lerobot_ximitator.core.interaction import OBJECT_POSE  # noqa: E402
+from lerobot_ximitator.data import windows  # noqa: E402
+from lerobot_ximitator.policies.dp3.configuration_dp3 import POINT_CLOUD, DP3Config  # noqa: E402
+from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy  # noqa: E402
+from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config  # noqa: E402
+from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy  # noqa: E402
+
+NUM_POINTS, STATE_DIM, ACTION_DIM, POSE_DIM = 512, 9, 4, 9
+TRAIN_BATCH, DATA_BATCH = 64, 64
+SEED = 0
+GOALS = {"params": 1.25, "train": 1.15, "chunk": 1.3, "data": 1.1}
+HEADER = ("metric", "dp3 median", "x_dp3 median", "ratio", "ratio of mins", "goal", "result")
+DEFAULT_OUT = REPO / "benchmarks" / "results" / "x_dp3_vs_dp3.txt"
+
+
+# --------------------------------------------------------------------------------------------
+# Policies and inputs
+# --------------------------------------------------------------------------------------------
+
+
+def build_policies() -> tuple[DP3Policy, XDP3Policy]:
+    obs = {
+        POINT_CLOUD: PolicyFeature(type=FeatureType.STATE, shape=(NUM_POINTS, 3)),
+        "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,)),
+    }
+    out = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
+    pose = {OBJECT_POSE: PolicyFeature(type=FeatureType.STATE, shape=(POSE_DIM,))}
+    torch.manual_seed(SEED)
+    dp3 = DP3Policy(DP3Config(input_features=dict(obs), output_features=dict(out), device="cpu"))
+    torch.manual_seed(SEED)
+    xdp3 = XDP3Policy(XDP3Config(input_features={**obs, **pose}, output_features=dict(out), device="cpu"))
+    return dp3, xdp3
+
+
+def train_batch(policy: DP3Policy, batch_size: int) -> dict[str, torch.Tensor]:
+    """A training batch with the shapes the data loader gives this policy (random values in [-1, 1])."""
+    g = torch.Generator().manual_seed(SEED)
+    cfg = policy.config
+    w = len(cfg.action_delta_indices)  # 16 for dp3, 23 for x_dp3 (N past + H target)
+
+    def rand(*shape):
+        return torch.rand(*shape, generator=g) * 2 - 1
+
+    batch = {
+        POINT_CLOUD: rand(batch_size, cfg.n_obs_steps, NUM_POINTS, 3),
+        "observation.state": rand(batch_size, cfg.n_obs_steps, STATE_DIM),
+        "action": rand(batch_size, w, ACTION_DIM),
+        "action_is_pad": torch.zeros(batch_size, w, dtype=torch.bool),
+    }
+    if isinstance(policy, XDP3Policy):
+        batch[OBJECT_POSE] = rand(batch_size, w, POSE_DIM)
+        batch[f"{OBJECT_POSE}_is_pad"] = torch.zeros(batch_size, w, dtype=torch.bool)
+    return batch
+
+
+def make_train_step(policy: DP3Policy) -> Callable[[], None]:
+    policy.train()
+    cfg = policy.config
+    optimizer = cfg.get_optimizer_preset().build(policy.parameters())  # AdamW, as lerobot-train
+    batch = train_batch(policy, TRAIN_BATCH)
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss, _ = policy.forward(batch)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.optimizer_grad_clip_norm)
+        optimizer.step()
+
+    return step
+
+
+def eval_obs() -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(SEED + 1)
+    return {
+        POINT_CLOUD: torch.rand(1, 2, NUM_POINTS, 3, generator=g) * 2 - 1,
+        "observation.state": torch.rand(1, 2, STATE_DIM, generator=g) * 2 - 1,
+    }
+
+
+def prepare_eval(policy: DP3Policy) -> None:
+    policy.eval()
+    policy.reset()
+    if isinstance(policy, XDP3Policy):  # steady state: a full history of N executed steps (has_past=True)
+        n = policy.config.interaction.n_cond_steps
+        policy.interaction.history.append(torch.zeros(1, n, ACTION_DIM), torch.zeros(1, n, POSE_DIM))
+
+
+def xdp3_action_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """What an action needs: A_t = UNet_a(F_vis + phi_a(P_prev)); no pose head, no phi_p."""
+    inter = policy.interaction
+    with torch.no_grad():
+        f_vis = policy.encode(obs)
+        _, past_poses, has_past = inter.history.condition(
+            1, policy.action_dim, policy.config.pose_dim, f_vis.device, f_vis.dtype
+        )
+        cond_action = inter.fuse(f_vis, inter.phi_a(past_poses), has_past)
+        return policy.executed(policy.action_head.sample(cond_action))
+
+
+def xdp3_pose_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The pose branch alone: P_t = UNet_p(F_vis + phi_p(A_prev)) (F_vis recomputed)."""
+    inter = policy.interaction
+    with torch.no_grad():
+        f_vis = policy.encode(obs)
+        past_actions, _, has_past = inter.history.condition(
+            1, policy.action_dim, policy.config.pose_dim, f_vis.device, f_vis.dtype
+        )
+        return inter.pose_head.sample(inter.fuse(f_vis, inter.phi_p(past_actions), has_past))
+
+
+# --------------------------------------------------------------------------------------------
+# Timing
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Timing:
+    median: float
+    min: float
+
+    def __mul__(self, k: float) -> Timing:
+        return Timing(self.median * k, self.min * k)
+
+
+def interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> dict[str, Timing]:
+    """Median and min seconds per call of each fn, calls interleaved A B, B A, A B, ...
+
+    The order flips every repeat so neither policy always runs first after the other.
+    """
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    order = list(fns)
+    for rep in range(repeats):
+        for name in order if rep % 2 == 0 else reversed(order):
+            t0 = time.perf_counter()
+            fns[name]()
+            times[name].append(time.perf_counter() - t0)
+    return {name: Timing(statistics.median(ts), min(ts)) for name, ts in times.items()}
+
+
+def make_load_pass(ds: LeRobotDataset, num_batches: int) -> Callable[[], None]:
+    """One pass over ``num_batches`` shuffled batches (the same seeded order every pass)."""
+
+    def load() -> None:
+        loader = torch.utils.data.DataLoader(
+            ds,
+            batch_size=DATA_BATCH,
+            shuffle=True,
+            num_workers=0,
+            generator=torch.Generator().manual_seed(SEED),
+        )
+        it = iter(loader)
+        for _ in range(num_batches):
+            next(it)
+
+    return load
+
+
+def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repeats: int) -> tuple[dict, dict]:
+    meta = LeRobotDataset("local/tiny", root=root).meta
+    deltas = {name: lerobot_factory.resolve_delta_timestamps(cfg, meta) for name, cfg in cfgs.items()}
+    # Context: x_dp3 without the adapter would need EVERY observation key over its 23-frame window.
+    window = [i / meta.fps for i in cfgs["x_dp3"].window.indices]
+    deltas["x_dp3_no_adapter"] = {
+        k: window for k in meta.features if k.startswith("observation.") or k == "action"
+    }
+    datasets = {
+        name: LeRobotDataset("local/tiny", root=root, delta_timestamps=dt) for name, dt in deltas.items()
+    }
+    num_batches = min(num_batches, len(datasets["dp3"]) // DATA_BATCH)
+    med = interleaved({n: make_load_pass(ds, num_batches) for n, ds in datasets.items()}, repeats, warmup=1)
+    windows_used = {n: {k: len(v) for k, v in dt.items()} for n, dt in deltas.items()}
+    return {n: t * (1 / num_batches) for n, t in med.items()}, {
+        "windows": windows_used,
+        "num_batches": num_batches,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Report
+# --------------------------------------------------------------------------------------------
+
+
+def count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def verdict(ratio: float, goal: float) -> str:
+    return "PASS" if ratio <= goal else f"MISS (+{(ratio / goal - 1) * 100:.1f}% over goal)"
+
+
+def machine() -> str:
+    model = platform.processor() or "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{model}; os.cpu_count()={os.cpu_count()}, torch threads={torch.get_num_threads()}; "
+        f"torch {torch.__version__}, lerobot {getattr(lerobot, '__version__', '?')}, python {platform.python_version()}"
+    )
+
+
+def loadavg() -> str:
+    try:
+        return "/".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def command() -> str:
+    exe = Path(sys.executable)
+    exe_str = str(exe.relative_to(REPO)) if exe.is_relative_to(REPO) else str(exe)
+    script = Path(sys.argv[0]).resolve()
+    script_str = str(script.relative_to(REPO)) if script.is_relative_to(REPO) else str(script)
+    return f"cd {REPO} && {shlex.join([exe_str, script_str, *sys.argv[1:]])}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="smoke run: few repeats, small dataset, no file written"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=os.cpu_count(), help="torch.set_num_threads (default: all cores)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"results file (default: {DEFAULT_OUT.relative_to(REPO)}; none with --quick)",
+    )
+    args = parser.parse_args()
+    out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
+    q = args.quick
+    reps = {"train": (3, 1) if q else (15, 3), "chunk": (5, 2) if q else (30, 5), "data": 2 if q else 7}
+    episodes, ep_len, data_batches = (3, 50, 2) if q else (10, 100, 8)
+
+    torch.set_num_threads(args.threads)
+    datasets.disable_progress_bars()
+    torch.manual_seed(SEED)
+    started = time.perf_counter()
+    load_start = loadavg()
+    dp3, xdp3 = build_policies()
+    rows: list[tuple[str, ...]] = []
+
+    def row(metric, a, b, fmt, goal=None):
+        """a, b: dp3 and x_dp3 as numbers or Timings (ms); the verdict uses the medians."""
+        a, b = (a if isinstance(a, Timing) else Timing(a, a)), (b if isinstance(b, Timing) else Timing(b, b))
+        ratio = b.median / a.median
+        rows.append((metric, fmt.format(a.median), fmt.format(b.median), f"{ratio:.3f}x", f"{b.min / a.min:.3f}x",
+                     f"<= {goal}x" if goal else "(info)", verdict(ratio, goal) if goal else ""))  # fmt: skip
+
+    # 1. parameters
+    p_dp3, p_x = count(dp3), count(xdp3)
+    row("parameters", p_dp3, p_x, "{:,}", GOALS["params"])
+    inter = xdp3.interaction
+    breakdown = (
+        f"x_dp3 parameters: encoder {count(xdp3.encoder):,}, action head {count(xdp3.action_head):,}, "
+        f"phi_a {count(inter.phi_a):,}, phi_p {count(inter.phi_p):,}, pose head {count(inter.pose_head):,}"
+    )
+
+    # 2. training step
+    print("timing training steps ...", flush=True)
+    t = interleaved({"dp3": make_train_step(dp3), "x_dp3": make_train_step(xdp3)}, *reps["train"])
+    row(f"train step, batch {TRAIN_BATCH} (ms)", t["dp3"] * 1e3, t["x_dp3"] * 1e3, "{:.1f}", GOALS["train"])
+
+    # 3. one predicted chunk at batch 1
+    print("timing chunk prediction ...", flush=True)
+    obs = eval_obs()
+    for p in (dp3, xdp3):
+        prepare_eval(p)
+    t = interleaved(
+        {
+            "dp3": lambda: dp3.predict_action_chunk(obs),
+            "x_dp3": lambda: xdp3.predict_action_chunk(obs),
+            "x_dp3_action": lambda: xdp3_action_only(xdp3, obs),
+            "x_dp3_pose": lambda: xdp3_pose_only(xdp3, obs),
+        },
+        *reps["chunk"],
+    )
+    row("chunk, batch 1, action+pose (ms)", t["dp3"] * 1e3, t["x_dp3"] * 1e3, "{:.2f}", GOALS["chunk"])
+    row("chunk, batch 1, action path only (ms)", t["dp3"] * 1e3, t["x_dp3_action"] * 1e3, "{:.2f}")
+    row("  x_dp3 pose branch alone (ms)", t["dp3"] * 1e3, t["x_dp3_pose"] * 1e3, "{:.2f}")
+
+    # 4. data loading
+    print("building the dataset and timing data loading ...", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "ds"
+        make_tiny_dataset(
+            root, num_episodes=episodes, episode_length=ep_len, num_points=NUM_POINTS, seed=SEED
+        )
+        per_batch, info = data_loading(
+            root, {"dp3": dp3.config, "x_dp3": xdp3.config}, data_batches, reps["data"]
+        )
+    row(
+        f"data, batch {DATA_BATCH} (ms/batch)",
+        per_batch["dp3"] * 1e3,
+        per_batch["x_dp3"] * 1e3,
+        "{:.1f}",
+        GOALS["data"],
+    )
+    row(
+        "  x_dp3 WITHOUT adapter (ms/batch)",
+        per_batch["dp3"] * 1e3,
+        per_batch["x_dp3_no_adapter"] * 1e3,
+        "{:.1f}",
+    )
+
+    widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
+    lines = [
+        "X-DP3 vs DP3 (same dimensions, one process, cpu)",
+        f"command: {command()}",
+        f"date:    {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
+        f"machine: {machine()}",
+        f"sizes:   {NUM_POINTS} points, state {STATE_DIM}, action {ACTION_DIM}, pose {POSE_DIM}; horizon {dp3.config.horizon}, "
+        f"n_obs_steps {dp3.config.n_obs_steps}, N {xdp3.config.interaction.n_cond_steps}; action head down_dims "
+        f"{tuple(dp3.config.action_head.down_dims)}, pose head down_dims {tuple(inter.pose_head.config.down_dims)}, "
+        f"{dp3.config.action_head.num_inference_steps} DDIM steps each",
+        f"repeats: train {reps['train'][0]} (+{reps['train'][1]} warm-up), chunk {reps['chunk'][0]} (+{reps['chunk'][1]}), "
+        f"data {reps['data']} passes of {info['num_batches']} batches (+1) over {episodes}x{ep_len} frames; medians, interleaved",
+        "",
+    ]
+    for r in [HEADER, *rows]:
+        lines.append(
+            "  ".join(
+                c.ljust(w) if i == 0 else c.rjust(w) if i < len(HEADER) - 1 else c
+                for i, (c, w) in enumerate(zip(r, widths, strict=True))
+            ).rstrip()
+        )
+    lines += [
+        "",
+        breakdown,
+        "ratio = x_dp3 / dp3 of the medians (the verdict); ratio of mins = of the fastest repeats (least disturbed by "
+        "other processes).",
+        "action path only = encode + phi_a + action UNet (what an action waits for); the pose branch conditions on "
+        "F_vis and the past ACTIONS, so it is off the action's critical path.",
+        f"frames loaded per sample: {info['windows']}",
+        f"adapter installed: {windows.is_installed()}; wall time {time.perf_counter() - started:.0f} s; "
+        f"load average at start {load_start}, at end {loadavg()} (other processes share the cores: see README)",
+    ]
+    text = "\n".join(lines) + "\n"
+    print("\n" + text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"written to {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -15,7 +15,7 @@ and as the ratio x_dp3 / dp3:
    cost without the adapter (every observation key over the 23-frame window).
 
 Timings use time.perf_counter, warm-up runs first, the policies' repetitions are interleaved
-(A B A B ...) and the median is reported.
+(A B, B A, ...) and the median (and the min) is reported.
 
     .venv/bin/python benchmarks/bench_x_dp3.py            # full run, writes benchmarks/results/x_dp3_vs_dp3.txt
     .venv/bin/python benchmarks/bench_x_dp3.py --quick    # smoke run (prints only)
@@ -223,9 +223,11 @@ def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repea
     num_batches = min(num_batches, len(datasets["dp3"]) // DATA_BATCH)
     med = interleaved({n: make_load_pass(ds, num_batches) for n, ds in datasets.items()}, repeats, warmup=1)
     windows_used = {n: {k: len(v) for k, v in dt.items()} for n, dt in deltas.items()}
+    reader = type(getattr(datasets["dp3"], "reader", None)).__name__  # LeRobot's DatasetReader or ours
     return {n: t * (1 / num_batches) for n, t in med.items()}, {
         "windows": windows_used,
         "num_batches": num_batches,
+        "reader": reader,
     }
 
 
@@ -394,6 +396,7 @@ def main() -> None:
         "action path only = encode + phi_a + action UNet (what an action waits for); the pose branch conditions on "
         "F_vis and the past ACTIONS, so it is off the action's critical path.",
         f"frames loaded per sample: {info['windows']}",
+        f"dataset reader: {info['reader']} (LEROBOT_XIMITATOR_FAST_READS={os.environ.get('LEROBOT_XIMITATOR_FAST_READS', 'unset')})",
         f"adapter installed: {windows.is_installed()}; wall time {time.perf_counter() - started:.0f} s; "
         f"load average at start {load_start}, at end {loadavg()} (other processes share the cores: see README)",
     ]

@@ -12,7 +12,7 @@ cd "$(dirname "$0")/.."
 
 TASK=${TASK:-reach-v3}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-1000}
+STEPS=${STEPS:-3000}
 BATCH=${BATCH:-32}
 EVAL_EPISODES=${EVAL_EPISODES:-10}
 OUT=${OUT:-outputs/main_job/${TASK}}

@@ -20,25 +20,33 @@ def run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
     return proc
 
 
-@pytest.mark.slow
-def test_record_train_eval_x_metaworld(tmp_path):
+def record_and_train(tmp_path: Path, num_episodes: int, steps: int) -> Path:
+    """Record reach-v3 demos (64 points, no image) and train a tiny x_dp3; return its checkpoint."""
     data = tmp_path / "reach"
-    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
+    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", f"--num_episodes={num_episodes}", "--seed=0",
          "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
          "--obs.num_points=64", "--progress=false"])  # fmt: skip
     train = tmp_path / "train"
-    args = tiny_train_args(data, train, "x_dp3", steps=2)
+    args = tiny_train_args(data, train, "x_dp3", steps=steps)
     args[2] = "--dataset.repo_id=local/reach"
     run(args)
-    ckpt = train / "checkpoints" / "last" / "pretrained_model"
+    return train / "checkpoints" / "last" / "pretrained_model"
+
+
+@pytest.mark.slow
+def test_record_train_eval_x_metaworld(tmp_path):
+    ckpt = record_and_train(tmp_path, num_episodes=2, steps=2)
 
     env_args = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=24", "--env.obs.num_points=64"]
     out = tmp_path / "eval"
     run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", *env_args,
          "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={out}"])  # fmt: skip
     info = json.loads((out / "eval_info.json").read_text())
-    assert len(info["per_episode"]) == 2 if "per_episode" in info else "overall" in info
-    assert "overall" in info and info["overall"]["n_episodes"] == 2
+    assert info["overall"]["n_episodes"] == 2
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    episodes = info["per_task"][0]["metrics"]["per_episode"] if "metrics" in info["per_task"][0] else None
+    if episodes is not None:  # one record per batch row, each with its own seed
+        assert len(episodes) == 2 and len({e["seed"] for e in episodes}) == 2
 
     pose = tmp_path / "pose"
     run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", *env_args,
@@ -53,15 +61,7 @@ def test_record_train_eval_x_metaworld(tmp_path):
 
 @pytest.mark.slow
 def test_eval_with_mismatched_point_count_is_a_clear_error(tmp_path):
-    data = tmp_path / "reach"
-    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=1", "--seed=0",
-         "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
-         "--obs.num_points=64", "--progress=false"])  # fmt: skip
-    train = tmp_path / "train"
-    args = tiny_train_args(data, train, "x_dp3", steps=1)
-    args[2] = "--dataset.repo_id=local/reach"
-    run(args)
-    ckpt = train / "checkpoints" / "last" / "pretrained_model"
+    ckpt = record_and_train(tmp_path, num_episodes=1, steps=1)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
     proc = subprocess.run(
         [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=x_metaworld",

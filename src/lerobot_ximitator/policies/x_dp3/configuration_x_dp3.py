@@ -15,7 +15,7 @@ MISSING_POSE_HELP = (
     "X-Imitator policies learn from the target objects' poses: the training dataset must have the feature "
     f"'{OBJECT_POSE}' (float32, 9 values per object: [tx, ty, tz, R00, R10, R20, R01, R11, R21], world frame). "
     "Record MetaWorld demos that carry it with `lerobot-ximitator-record`, or add it to an existing dataset with "
-    "lerobot.datasets.dataset_tools.add_features (see docs/datasets.md). Use --policy.type=dp3 to train without poses."
+    "lerobot_ximitator.data.object_pose.add_object_pose (see docs/datasets.md). Use --policy.type=dp3 to train without poses."
 )
 
 

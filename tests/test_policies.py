@@ -208,3 +208,27 @@ def test_n_cond_steps_out_of_range_is_a_config_error(bad):
 def test_horizon_incompatible_with_unet_is_a_config_error():
     with pytest.raises(ValueError, match="divisible"):
         DP3Config(horizon=10, n_action_steps=4)
+
+
+def test_masked_padding_leaves_padded_targets_out_of_the_loss():
+    from common import small_head
+
+    from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
+
+    head = DiffusionChunkHead(dim=3, chunk_length=8, cond_dim=4, config=small_head())
+    head.unet.forward = lambda x, t, global_cond: torch.zeros_like(x)  # prediction 0: error = target**2
+    target = torch.ones(2, 8, 3)
+    target[:, -3:] = 1e3
+    valid = torch.ones(2, 8, dtype=torch.bool)
+    valid[:, -3:] = False
+    assert torch.allclose(head.loss(target, torch.zeros(2, 4), valid), torch.ones(2))
+    assert head.loss(target, torch.zeros(2, 4)).min() > 1e5  # unmasked, the padded steps dominate
+
+
+def test_x_dp3_masked_loss_is_finite():
+    policy = make_policy("x_dp3", do_mask_loss_for_padding=True)
+    batch = train_batch(policy, batch_size=2)
+    batch["action_is_pad"][:, -4:] = True
+    batch["observation.object_pose_is_pad"][:, -4:] = True
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and set(info) == {"loss_action", "loss_pose"}

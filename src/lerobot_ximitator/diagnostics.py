@@ -44,10 +44,14 @@ def _info_pose(info: dict, num_envs: int) -> np.ndarray:
     return np.asarray(info[GT_POSE_KEY], dtype=np.float32).reshape(num_envs, -1)
 
 
-def rollout_pose_errors(policy, env, preprocessor, postprocessor, env_preprocessor, env_postprocessor, seed: int) -> list[dict]:
+def rollout_pose_errors(
+    policy, env, preprocessor, postprocessor, env_preprocessor, env_postprocessor, seed: int
+) -> list[dict]:
     """Run one batch of episodes; return per-row records of predicted and true poses and errors."""
     if not hasattr(policy, "interaction"):
-        raise ValueError(f"policy type '{policy.name}' has no pose branch: pose diagnostics need an X- policy")
+        raise ValueError(
+            f"policy type '{policy.name}' has no pose branch: pose diagnostics need an X- policy"
+        )
     n = env.num_envs
     observation, info = env.reset(seed=[seed + i for i in range(n)])
     policy.reset()
@@ -65,7 +69,9 @@ def rollout_pose_errors(policy, env, preprocessor, postprocessor, env_preprocess
         action = env_postprocessor({"action": postprocessor(action)})["action"]
         pred = unnormalize_pose(preprocessor, policy.current_pose.float().cpu()).numpy()
         t_err = translation_error(torch.from_numpy(pred), torch.from_numpy(true_pose)).numpy() * 100
-        r_err = np.degrees(rotation_error(torch.from_numpy(pred).double(), torch.from_numpy(true_pose).double()).numpy())
+        r_err = np.degrees(
+            rotation_error(torch.from_numpy(pred).double(), torch.from_numpy(true_pose).double()).numpy()
+        )
         for i in np.flatnonzero(~done):
             rows[i]["pred"].append(pred[i].tolist())
             rows[i]["true"].append(true_pose[i].tolist())
@@ -121,7 +127,9 @@ def plot_pose_errors(episodes: list[dict], out_dir: Path) -> tuple[Path, Path]:
 
 
 @parser.wrap()
-def pose_eval(cfg: EvalPipelineConfig) -> dict:  # no `from __future__ import annotations`: draccus reads the type
+def pose_eval(
+    cfg: EvalPipelineConfig,
+) -> dict:  # no `from __future__ import annotations`: draccus reads the type
     out_dir = Path(cfg.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=False)

@@ -120,10 +120,14 @@ class ChunkWindow:
         t0 = self.target_start - self.start
         return window[:, c0 : c0 + self.n_cond_steps], window[:, t0 : t0 + self.horizon]
 
+    def split_flags(self, flags: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, W) per-frame flags (e.g. ``*_is_pad``) -> (past (B, N), target (B, H))."""
+        past, target = self.split(flags.unsqueeze(-1))
+        return past.squeeze(-1), target.squeeze(-1)
+
     def has_past(self, is_pad: Tensor) -> Tensor:
         """(B, W) padding flags -> (B,) True where no conditional step falls outside the episode."""
-        past_pad, _ = self.split(is_pad.unsqueeze(-1))
-        return ~past_pad.squeeze(-1).any(dim=1)
+        return ~self.split_flags(is_pad)[0].any(dim=1)
 
 
 # --------------------------------------------------------------------------------------------

@@ -40,9 +40,8 @@ class XDP3Policy(DP3Policy):
         if hasattr(self, "interaction"):  # DP3Policy.__init__ calls reset() before interaction exists
             self.interaction.history.reset()
         self._pose_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
-        self.current_pose: Tensor | None = (
-            None  # (B, 9n) normalised pose predicted for the last executed step
-        )
+        # (B, 9n) normalised pose predicted for the frame of the last returned action
+        self.current_pose: Tensor | None = None
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Joint loss L = L_action + lambda * L_pose.
@@ -65,8 +64,8 @@ class XDP3Policy(DP3Policy):
 
         valid_a = valid_p = None
         if self.config.do_mask_loss_for_padding:
-            valid_a = ~self.window.split(batch["action_is_pad"].unsqueeze(-1))[1].squeeze(-1)
-            valid_p = ~self.window.split(batch[f"{OBJECT_POSE}_is_pad"].unsqueeze(-1))[1].squeeze(-1)
+            valid_a = ~self.window.split_flags(batch["action_is_pad"])[1]
+            valid_p = ~self.window.split_flags(batch[f"{OBJECT_POSE}_is_pad"])[1]
         loss_action = self.action_head.loss(target_actions, cond_action, valid_a)
         loss_pose = self.interaction.pose_head.loss(target_poses, cond_pose, valid_p)
         loss = self.interaction.joint_loss(loss_action, loss_pose)

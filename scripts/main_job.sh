@@ -5,17 +5,18 @@
 #   3. train x_dp3 (lerobot-train --policy.type=x_dp3),
 #   4. evaluate it (lerobot-eval --env.type=x_metaworld), with eval videos,
 #   5. pose diagnostics: per-step pose error curves vs the simulator's ground truth.
-# Knobs (environment variables): TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, OUT.
+# Knobs (environment variables): POLICY (x_dp3 or dp3), TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, OUT.
 # The defaults are sized for 2 CPU cores (see README, "Main job", for the time and result).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+POLICY=${POLICY:-x_dp3}
 TASK=${TASK:-reach-v3}
 EPISODES=${EPISODES:-10}
 STEPS=${STEPS:-3000}
 BATCH=${BATCH:-32}
 EVAL_EPISODES=${EVAL_EPISODES:-10}
-OUT=${OUT:-outputs/main_job/${TASK}}
+OUT=${OUT:-outputs/main_job/${TASK}_${POLICY}}
 
 bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
@@ -29,9 +30,9 @@ $BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
   --dataset.image_mode=none --overwrite=true
 
-echo "== 2/4 training x_dp3 for $STEPS steps (batch $BATCH)"
+echo "== 2/4 training $POLICY for $STEPS steps (batch $BATCH)"
 rm -rf "$OUT/train"
-$BIN/lerobot-train --policy.type=x_dp3 \
+$BIN/lerobot-train --policy.type="$POLICY" \
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
   --output_dir="$OUT/train" --steps="$STEPS" --batch_size="$BATCH" --save_freq="$STEPS" \
   --log_freq=100 --num_workers=0 --policy.scheduler_warmup_steps=200 \
@@ -44,21 +45,22 @@ $BIN/lerobot-eval --policy.path="$CKPT" --policy.device=cpu \
   --env.type=x_metaworld --env.task="$TASK" \
   --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=5 --output_dir="$OUT/eval"
 
-echo "== 4/4 pose diagnostics (2 episodes)"
 rm -rf "$OUT/pose"
-$BIN/lerobot-ximitator-pose-eval --policy.path="$CKPT" --policy.device=cpu \
-  --env.type=x_metaworld --env.task="$TASK" --eval.n_episodes=2 --eval.batch_size=2 --output_dir="$OUT/pose"
+if [ "$POLICY" != "dp3" ]; then
+  echo "== 4/4 pose diagnostics (2 episodes)"
+  $BIN/lerobot-ximitator-pose-eval --policy.path="$CKPT" --policy.device=cpu \
+    --env.type=x_metaworld --env.task="$TASK" --eval.n_episodes=2 --eval.batch_size=2 --output_dir="$OUT/pose"
+fi
 
 end=$(date +%s)
 $BIN/python - "$OUT" "$((end - start))" <<'PY'
 import json, sys
 from pathlib import Path
 out, seconds = Path(sys.argv[1]), int(sys.argv[2])
-info = json.loads((out / "eval" / "eval_info.json").read_text())
-overall = info.get("overall", info.get("aggregated", {}))
-pc = overall.get("pc_success", overall.get("success_rate"))
-print(f"\nsuccess rate: {pc}% over {overall.get('n_episodes', '?')} episodes")
+overall = json.loads((out / "eval" / "eval_info.json").read_text())["overall"]
+print(f"\nsuccess rate: {overall['pc_success']:.1f}% over {overall['n_episodes']} episodes ({overall['eval_ep_s']:.1f} s per episode)")
 print(f"eval videos:  {out / 'eval' / 'videos'}")
-print(f"pose plots:   {out / 'pose' / 'pose_errors.png'}, {out / 'pose' / 'pose_trajectories.png'}")
+if (out / "pose").exists():
+    print(f"pose plots:   {out / 'pose' / 'pose_errors.png'}, {out / 'pose' / 'pose_trajectories.png'}")
 print(f"wall time:    {seconds / 60:.1f} min (including set-up)")
 PY

@@ -44,9 +44,7 @@ def test_record_train_eval_x_metaworld(tmp_path):
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
-    episodes = info["per_task"][0]["metrics"]["per_episode"] if "metrics" in info["per_task"][0] else None
-    if episodes is not None:  # one record per batch row, each with its own seed
-        assert len(episodes) == 2 and len({e["seed"] for e in episodes}) == 2
+    assert len(info["per_task"][0]["metrics"]["successes"]) == 2  # one result per batch row
 
     pose = tmp_path / "pose"
     run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", *env_args,

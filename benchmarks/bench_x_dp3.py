@@ -141,11 +141,8 @@ def xdp3_action_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.
     inter = policy.interaction
     with torch.no_grad():
         f_vis = policy.encode(obs)
-        _, past_poses, has_past = inter.history.condition(
-            1, policy.action_dim, policy.config.pose_dim, f_vis.device, f_vis.dtype
-        )
-        cond_action = inter.fuse(f_vis, inter.phi_a(past_poses), has_past)
-        return policy.executed(policy.action_head.sample(cond_action))
+        _, past_poses, has_past = inter.past(f_vis)
+        return policy.executed(policy.action_head.sample(inter.action_condition(f_vis, past_poses, has_past)))
 
 
 def xdp3_pose_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -153,10 +150,8 @@ def xdp3_pose_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Te
     inter = policy.interaction
     with torch.no_grad():
         f_vis = policy.encode(obs)
-        past_actions, _, has_past = inter.history.condition(
-            1, policy.action_dim, policy.config.pose_dim, f_vis.device, f_vis.dtype
-        )
-        return inter.pose_head.sample(inter.fuse(f_vis, inter.phi_p(past_actions), has_past))
+        past_actions, _, has_past = inter.past(f_vis)
+        return inter.pose_head.sample(inter.pose_condition(f_vis, past_actions, has_past))
 
 
 # --------------------------------------------------------------------------------------------

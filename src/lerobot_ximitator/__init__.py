@@ -7,16 +7,13 @@ data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 
 from lerobot_ximitator import processing as _processing  # noqa: F401  (registers the normaliser step)
 from lerobot_ximitator.data import windows as _windows
+
+# registers the x_metaworld env type; needs only lerobot (mujoco/metaworld load lazily)
+from lerobot_ximitator.envs import x_metaworld_config as _x_metaworld_config  # noqa: F401
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 
 _windows.install()
-
-try:  # the env registers itself; it needs only lerobot at import time (mujoco/metaworld load lazily)
-    from lerobot_ximitator.envs import x_metaworld_config as _x_metaworld_config  # noqa: F401
-except ImportError as _err:  # pragma: no cover - the env module is part of the package
-    if "x_metaworld_config" not in str(_err):
-        raise
 
 __version__ = "0.1.0"
 __all__ = ["DP3Config", "XDP3Config", "__version__"]

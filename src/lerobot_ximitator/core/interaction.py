@@ -210,20 +210,27 @@ class PoseActionInteraction(nn.Module):
         )
         self.history = ChunkHistory(n)
 
+    def action_condition(self, f_vis: Tensor, past_poses: Tensor, has_past: Tensor) -> Tensor:
+        """Cond_a(phi_a(P_prev), F_vis): f_vis (B, C), past_poses (B, N, pose_dim), has_past (B,) -> (B, C)."""
+        return self.fuse(f_vis, self.phi_a(past_poses), has_past)
+
+    def pose_condition(self, f_vis: Tensor, past_actions: Tensor, has_past: Tensor) -> Tensor:
+        """Cond_p(phi_p(A_prev), F_vis): f_vis (B, C), past_actions (B, N, action_dim), has_past (B,) -> (B, C)."""
+        return self.fuse(f_vis, self.phi_p(past_actions), has_past)
+
     def conditions(
         self, f_vis: Tensor, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Cond_a(phi_a(P_prev), F_vis) and Cond_p(phi_p(A_prev), F_vis).
+        """Both branches' conditions: (action-branch (B, C), pose-branch (B, C))."""
+        return self.action_condition(f_vis, past_poses, has_past), self.pose_condition(
+            f_vis, past_actions, has_past
+        )
 
-        Args:
-            f_vis: (B, C) visual feature of the base policy.
-            past_actions: (B, N, action_dim); past_poses: (B, N, pose_dim); has_past: (B,) bool.
-        Returns:
-            (action-branch condition (B, C), pose-branch condition (B, C)).
-        """
-        cond_action = self.fuse(f_vis, self.phi_a(past_poses), has_past)
-        cond_pose = self.fuse(f_vis, self.phi_p(past_actions), has_past)
-        return cond_action, cond_pose
+    def past(self, f_vis: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The history's condition for a batch like ``f_vis``: (past_actions, past_poses, has_past)."""
+        return self.history.condition(
+            f_vis.shape[0], self.action_dim, self.pose_dim, f_vis.device, f_vis.dtype
+        )
 
     def augment(self, past_actions: Tensor, past_poses: Tensor) -> tuple[Tensor, Tensor]:
         """Condition-noise augmentation of ground-truth past chunks (training only).
@@ -244,10 +251,7 @@ class PoseActionInteraction(nn.Module):
 
     def inference_conditions(self, f_vis: Tensor) -> tuple[Tensor, Tensor]:
         """:meth:`conditions` on the history of executed chunks (zeros / no past after reset)."""
-        past_actions, past_poses, has_past = self.history.condition(
-            f_vis.shape[0], self.action_dim, self.pose_dim, f_vis.device, f_vis.dtype
-        )
-        return self.conditions(f_vis, past_actions, past_poses, has_past)
+        return self.conditions(f_vis, *self.past(f_vis))
 
     def joint_loss(self, loss_action: Tensor, loss_pose: Tensor) -> Tensor:
         """L = L_action + lambda * L_pose, per sample (B,)."""

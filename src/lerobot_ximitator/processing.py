@@ -38,8 +38,7 @@ from lerobot.processor import (
 )
 from lerobot.processor.factory import make_policy_processor_pipelines
 
-from lerobot_ximitator.core.interaction import OBJECT_POSE
-from lerobot_ximitator.policies.dp3.configuration_dp3 import POINT_CLOUD
+from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
 from lerobot_ximitator.pose import POSE_DIM, num_objects
 
 MIN_TRANSLATION_RANGE = 0.02

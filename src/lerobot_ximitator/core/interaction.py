@@ -21,8 +21,6 @@ from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, DiffusionH
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.pose import POSE_DIM, num_objects
 
-OBJECT_POSE = "observation.object_pose"
-
 
 @dataclass
 class InteractionConfig:

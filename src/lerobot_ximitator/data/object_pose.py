@@ -13,7 +13,7 @@ import numpy as np
 from lerobot.datasets.dataset_tools import add_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_ximitator.core.interaction import OBJECT_POSE
+from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.pose import POSE_DIM, num_objects, pose_feature_names
 
 

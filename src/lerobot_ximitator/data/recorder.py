@@ -49,11 +49,11 @@ from lerobot_ximitator.envs.tasks import (  # noqa: E402
     flat_tasks,
     num_targets,
 )
+from lerobot_ximitator.features import OBJECT_POSE, OBSERVATION_SIDECAR, POINT_CLOUD  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
-SIDECAR = "meta/x_metaworld.json"
-"""File (relative to the dataset root) recording the observation settings and recording arguments."""
+SIDECAR = OBSERVATION_SIDECAR
 
 
 @dataclass
@@ -173,13 +173,13 @@ def dataset_features(cfg: RecordConfig, n_objects: int) -> dict[str, dict[str, A
     """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame)."""
     o = cfg.obs
     feats: dict[str, dict[str, Any]] = {
-        "observation.point_cloud": {
+        POINT_CLOUD: {
             "dtype": "float32",
             "shape": (o.num_points, o.point_dim),
             "names": o.point_names,
         },
         "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
-        "observation.object_pose": {
+        OBJECT_POSE: {
             "dtype": "float32",
             "shape": (POSE_DIM * n_objects,),
             "names": pose_feature_names(n_objects, frame="world"),
@@ -199,9 +199,9 @@ def _frame(
     obs: dict[str, np.ndarray], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool
 ) -> dict:
     frame = {
-        "observation.point_cloud": obs["point_cloud"],
+        POINT_CLOUD: obs["point_cloud"],
         "observation.state": obs["agent_pos"],
-        "observation.object_pose": pose,
+        OBJECT_POSE: pose,
         "action": action,
         "task": task,
     }

@@ -17,16 +17,11 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE, OBS_STR
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
 from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, resolve_tasks
-
-OBS_POINT_CLOUD = f"{OBS_STR}.point_cloud"
-"""Policy-side key of the point cloud (``observation.point_cloud``)."""
-
-OBS_OBJECT_POSE = f"{OBS_STR}.object_pose"
-"""Dataset key of the ground-truth target poses; never produced by the eval env's observation."""
+from lerobot_ximitator.features import POINT_CLOUD
 
 
 @EnvConfig.register_subclass("x_metaworld")
@@ -58,7 +53,7 @@ class XMetaWorldEnvConfig(EnvConfig):
             ACTION: ACTION,
             "agent_pos": OBS_STATE,
             "pixels": OBS_IMAGE,
-            "point_cloud": OBS_POINT_CLOUD,
+            "point_cloud": POINT_CLOUD,
         }
     )
 

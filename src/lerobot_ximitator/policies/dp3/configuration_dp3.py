@@ -10,8 +10,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import DiffuserSchedulerConfig
 
 from lerobot_ximitator.core.diffusion_head import DiffusionHeadConfig
-
-POINT_CLOUD = "observation.point_cloud"
+from lerobot_ximitator.features import POINT_CLOUD
 
 
 @PreTrainedConfig.register_subclass("dp3")

@@ -23,7 +23,8 @@ from torch import Tensor
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
 from lerobot_ximitator.core.validation import check_finite
 from lerobot_ximitator.encoders.pointnet import DP3ObservationEncoder
-from lerobot_ximitator.policies.dp3.configuration_dp3 import POINT_CLOUD, DP3Config
+from lerobot_ximitator.features import POINT_CLOUD
+from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 
 
 class DP3Policy(PreTrainedPolicy):

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import PolicyFeature
 
-from lerobot_ximitator.core.interaction import OBJECT_POSE, ChunkWindow, InteractionConfig
+from lerobot_ximitator.core.interaction import ChunkWindow, InteractionConfig
+from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 from lerobot_ximitator.pose import num_objects
 

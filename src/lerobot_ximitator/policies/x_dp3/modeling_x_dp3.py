@@ -17,9 +17,9 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from lerobot_ximitator.core.interaction import OBJECT_POSE, PoseActionInteraction
+from lerobot_ximitator.core.interaction import PoseActionInteraction
 from lerobot_ximitator.core.validation import check_finite
-from lerobot_ximitator.policies.dp3.configuration_dp3 import POINT_CLOUD
+from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
 from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import MISSING_POSE_HELP, XDP3Config
 

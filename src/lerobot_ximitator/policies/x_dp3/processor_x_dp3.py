@@ -7,7 +7,7 @@ from typing import Any
 import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 
-from lerobot_ximitator.core.interaction import OBJECT_POSE
+from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 from lerobot_ximitator.processing import make_point_cloud_pre_post_processors
 

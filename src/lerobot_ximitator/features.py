@@ -1,0 +1,18 @@
+"""The names every layer shares: feature keys and dataset metadata files. Defined once, imported everywhere.
+
+This module imports nothing from the package, so any layer (pose, core, encoders, envs, data,
+policies) may import it.
+"""
+
+from __future__ import annotations
+
+POINT_CLOUD = "observation.point_cloud"
+"""Point cloud: float32 (P, 3) xyz or (P, 6) xyz + rgb in [0, 1], in the frame of the actions and poses."""
+
+OBJECT_POSE = "observation.object_pose"
+"""Target object poses: float32 (9n,), per object ``[tx, ty, tz, R00, R10, R20, R01, R11, R21]``.
+
+A training target of X- policies, never a policy input (no pose estimator runs at inference)."""
+
+OBSERVATION_SIDECAR = "meta/x_metaworld.json"
+"""File, relative to a dataset root, where the recorder writes its observation settings and arguments."""

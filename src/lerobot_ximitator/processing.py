@@ -20,14 +20,17 @@ and saves the adapted stats with the processor.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import inspect
+from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.configs.types import PolicyFeature
+from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.processor import (
     AddBatchDimensionProcessorStep,
+    DataProcessorPipeline,
     DeviceProcessorStep,
     NormalizerProcessorStep,
     PolicyAction,
@@ -36,6 +39,7 @@ from lerobot.processor import (
     RenameObservationsProcessorStep,
     UnnormalizerProcessorStep,
 )
+from lerobot.processor.converters import to_tensor
 from lerobot.processor.factory import make_policy_processor_pipelines
 
 from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
@@ -62,7 +66,11 @@ def reduce_point_cloud_stats(stats: dict[str, torch.Tensor]) -> dict[str, torch.
 
 
 def adapt_pose_stats(stats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Rotation entries -> min -1 / max 1 (identity under MIN_MAX); translation range >= MIN_TRANSLATION_RANGE."""
+    """Rotation entries -> min -1 / max 1 (identity under MIN_MAX); translation range >= MIN_TRANSLATION_RANGE.
+
+    Exactly idempotent (bit for bit), because stats are adapted again whenever they are reloaded:
+    axes whose range already meets the floor (up to float rounding) are left untouched.
+    """
     if "min" not in stats:
         return stats
     lo, hi = stats["min"].clone().float(), stats["max"].clone().float()
@@ -70,29 +78,102 @@ def adapt_pose_stats(stats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     for i in range(n):
         t = slice(i * POSE_DIM, i * POSE_DIM + 3)
         r = slice(i * POSE_DIM + 3, (i + 1) * POSE_DIM)
-        center, half = (lo[t] + hi[t]) / 2, ((hi[t] - lo[t]) / 2).clamp_min(MIN_TRANSLATION_RANGE / 2)
-        lo[t], hi[t] = center - half, center + half
+        narrow = (hi[t] - lo[t]) < MIN_TRANSLATION_RANGE * (1 - 1e-4)
+        center = (lo[t] + hi[t]) / 2
+        lo[t] = torch.where(narrow, center - MIN_TRANSLATION_RANGE / 2, lo[t])
+        hi[t] = torch.where(narrow, center + MIN_TRANSLATION_RANGE / 2, hi[t])
         lo[r], hi[r] = -1.0, 1.0
     return {**stats, "min": lo, "max": hi}
+
+
+def _as_float_tensors(stats: dict[str, Any]) -> dict[str, Any]:
+    """One feature's stats with array-like entries as float32 CPU tensors (counts and others untouched)."""
+    out = {}
+    for name, value in stats.items():
+        if name in ("min", "max", "mean", "std") or name.startswith("q"):
+            out[name] = torch.as_tensor(np.asarray(value) if not isinstance(value, torch.Tensor) else value)
+            out[name] = out[name].detach().to("cpu", torch.float32)
+        else:
+            out[name] = value
+    return out
+
+
+def adapt_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+    """Raw dataset stats -> the stats X-Imitator normalises with (idempotent).
+
+    ``observation.point_cloud`` is pooled over points (:func:`reduce_point_cloud_stats`) and
+    ``observation.object_pose`` gets identity rotations and a translation floor
+    (:func:`adapt_pose_stats`); every other feature is returned as it is.
+    """
+    out = dict(stats or {})
+    if POINT_CLOUD in out:
+        out[POINT_CLOUD] = reduce_point_cloud_stats(_as_float_tensors(out[POINT_CLOUD]))
+    if OBJECT_POSE in out:
+        out[OBJECT_POSE] = adapt_pose_stats(_as_float_tensors(out[OBJECT_POSE]))
+    return out
+
+
+def _features_from_json(features: dict[str, Any]) -> dict[str, PolicyFeature]:
+    return {
+        key: ft
+        if isinstance(ft, PolicyFeature)
+        else PolicyFeature(type=FeatureType(ft["type"]), shape=tuple(ft["shape"]))
+        for key, ft in (features or {}).items()
+    }
 
 
 @ProcessorStepRegistry.register(name="ximitator_normalizer_processor")
 @dataclass
 class PointCloudPoseNormalizerStep(NormalizerProcessorStep):
-    """LeRobot's normaliser with point-cloud and object-pose stats adapted (see module docstring)."""
+    """LeRobot's normaliser with point-cloud and object-pose stats adapted (see module docstring).
+
+    The adaptation is applied to ``self.stats`` itself, not only to the tensors built from it:
+    LeRobot rebuilds ``_tensor_stats`` from ``self.stats`` whenever the input's device or dtype
+    differs (``to()``), and when stats are passed explicitly (fine-tuning overrides). Adapting at the
+    source means ``to()``, ``state_dict()``, ``from_pretrained`` and overrides all see the same stats.
+
+    Args (beyond LeRobot's):
+        target_features: features normalised in addition to ``features`` that are training targets,
+            not policy inputs (``observation.object_pose`` of X- policies). Kept apart so that
+            lerobot-train's fine-tuning override, which resets ``features`` to the policy's inputs and
+            outputs, does not drop them.
+    """
+
+    target_features: dict[str, PolicyFeature] = field(default_factory=dict)
+
+    # lerobot-train's fine-tuning path overrides the step named `normalizer_processor` (LeRobot's own
+    # normaliser); this step answers to that key (see `install_override_alias`).
+    _ximitator_override_key = "normalizer_processor"
 
     def __post_init__(self):
+        self.target_features = _features_from_json(self.target_features)
+        self.features = {**_features_from_json(self.features), **self.target_features}
+        self.stats = adapt_stats(self.stats)
         super().__post_init__()
-        if POINT_CLOUD in self._tensor_stats:
-            self._tensor_stats[POINT_CLOUD] = reduce_point_cloud_stats(self._tensor_stats[POINT_CLOUD])
-        if OBJECT_POSE in self._tensor_stats:
-            self._tensor_stats[OBJECT_POSE] = adapt_pose_stats(self._tensor_stats[OBJECT_POSE])
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        super().load_state_dict(state)
+        # Checkpoints written by this step hold adapted stats already (adaptation is idempotent);
+        # stats from anywhere else are adapted here, and kept adapted for later `to()` calls.
+        self.stats = adapt_stats(self.stats)
+        self._tensor_stats = to_tensor(self.stats, device=self.device, dtype=self.dtype)
+        self._reshape_visual_stats()
+
+    def get_config(self) -> dict[str, Any]:
+        config = super().get_config()
+        config["features"] = {
+            k: v for k, v in config["features"].items() if k not in self.target_features
+        }
+        config["target_features"] = {
+            key: {"type": ft.type.value, "shape": list(ft.shape)} for key, ft in self.target_features.items()
+        }
+        return config
 
 
 def make_point_cloud_pre_post_processors(
     config: PreTrainedConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
-    extra_features: dict[str, PolicyFeature] | None = None,
+    target_features: dict[str, PolicyFeature] | None = None,
 ) -> tuple[
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
@@ -100,17 +181,21 @@ def make_point_cloud_pre_post_processors(
     """Rename -> AddBatch -> Device -> Normalize, and Unnormalize -> Device(cpu).
 
     The step names are LeRobot's standard ones (``rename_observations_processor``,
-    ``device_processor``, ...) so lerobot-eval's overrides apply. ``extra_features`` are normalised
+    ``device_processor``, ...) so lerobot-eval's overrides apply. ``target_features`` are normalised
     in addition to the config's inputs and outputs (X- policies: ``observation.object_pose``, a
-    training target that is not a policy input).
+    training target that is not a policy input). The normaliser starts on the policy's device, so
+    the first batch does not move (and rebuild) its stats.
     """
-    features = {**config.input_features, **config.output_features, **(extra_features or {})}
     input_steps = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
         DeviceProcessorStep(device=config.device),
         PointCloudPoseNormalizerStep(
-            features=features, norm_map=config.normalization_mapping, stats=dataset_stats
+            features={**config.input_features, **config.output_features},
+            target_features=dict(target_features or {}),
+            norm_map=config.normalization_mapping,
+            stats=dataset_stats,
+            device=config.device,
         ),
     ]
     output_steps = [
@@ -120,6 +205,40 @@ def make_point_cloud_pre_post_processors(
         DeviceProcessorStep(device="cpu"),
     ]
     return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
+
+
+# --------------------------------------------------------------------------------------------
+# LeRobot adapter: override keys
+# --------------------------------------------------------------------------------------------
+# LeRobot matches processor overrides to saved steps by registry name. lerobot-train's fine-tuning
+# path (`--policy.path=...`) overrides `normalizer_processor` with the new dataset's stats; ours is
+# registered as `ximitator_normalizer_processor` (registering it as `normalizer_processor` would
+# replace LeRobot's normaliser for every policy). The alias below lets a step class declare the key it
+# answers to, so the override reaches our step and goes through the same adaptation as fresh stats.
+
+_ORIGINAL_RESOLVE_STEP_CLASS = DataProcessorPipeline._resolve_step_class.__func__
+
+
+def _resolve_step_class_with_alias(cls, step_entry: dict[str, Any]) -> tuple[type, str]:
+    step_class, step_key = _ORIGINAL_RESOLVE_STEP_CLASS(cls, step_entry)
+    return step_class, getattr(step_class, "_ximitator_override_key", None) or step_key
+
+
+def install_override_alias() -> None:
+    """Make saved X-Imitator normaliser steps answer to LeRobot's ``normalizer_processor`` override key."""
+    DataProcessorPipeline._resolve_step_class = classmethod(_resolve_step_class_with_alias)
+
+
+def check_lerobot_processor_compatibility() -> None:
+    """Raise RuntimeError if the pipeline loader no longer resolves override keys where we hook it."""
+    params = list(inspect.signature(_ORIGINAL_RESOLVE_STEP_CLASS).parameters)
+    source = inspect.getsource(DataProcessorPipeline._build_steps_from_config)
+    if params != ["cls", "step_entry"] or "_resolve_step_class(" not in source:
+        raise RuntimeError(
+            "LeRobot's DataProcessorPipeline no longer resolves step override keys in _resolve_step_class; "
+            "update lerobot_ximitator.processing.install_override_alias for this LeRobot version "
+            "(fine-tuning with --policy.path would otherwise fail or skip the stats adaptation)"
+        )
 
 
 def find_normalizer(pipeline: PolicyProcessorPipeline) -> PointCloudPoseNormalizerStep:
@@ -135,3 +254,6 @@ def unnormalize_pose(pipeline: PolicyProcessorPipeline, pose: torch.Tensor) -> t
     stats = find_normalizer(pipeline)._tensor_stats[OBJECT_POSE]
     lo, hi = stats["min"].to(pose), stats["max"].to(pose)
     return (pose + 1) / 2 * (hi - lo) + lo
+
+
+install_override_alias()

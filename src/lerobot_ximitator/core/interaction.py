@@ -12,6 +12,7 @@ action head; everything else comes from here.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import torch
@@ -207,6 +208,29 @@ class PoseActionInteraction(nn.Module):
             persistent=False,
         )
         self.history = ChunkHistory(n)
+        self._pose_queue: deque[Tensor] = deque()
+
+    # --- inference state: the history of executed chunks -------------------------------------
+
+    def reset_inference(self) -> None:
+        """Forget the history and the queued poses: the next chunk of every row has no past."""
+        self.history.reset()
+        self._pose_queue = deque()
+
+    def record(self, actions: Tensor, poses: Tensor) -> None:
+        """Record the executed steps of a new chunk: the next condition, and the poses to report.
+
+        Args:
+            actions: (B, K, action_dim) the actions about to be executed (normalised).
+            poses: (B, K, pose_dim) the predicted poses of the same K frames (normalised).
+        """
+        self.history.append(actions, poses)
+        # One chunk's poses at a time: a new chunk replaces whatever was not reported.
+        self._pose_queue = deque(poses.unbind(dim=1))
+
+    def pop_pose(self) -> Tensor | None:
+        """(B, pose_dim) predicted pose of the frame whose action is returned next (None if none queued)."""
+        return self._pose_queue.popleft() if self._pose_queue else None
 
     def action_condition(self, f_vis: Tensor, past_poses: Tensor, has_past: Tensor) -> Tensor:
         """Cond_a(phi_a(P_prev), F_vis): f_vis (B, C), past_poses (B, N, pose_dim), has_past (B,) -> (B, C)."""
@@ -246,10 +270,6 @@ class PoseActionInteraction(nn.Module):
         """:meth:`conditions` on noise-augmented ground-truth past chunks."""
         past_actions, past_poses = self.augment(past_actions, past_poses)
         return self.conditions(f_vis, past_actions, past_poses, has_past)
-
-    def inference_conditions(self, f_vis: Tensor) -> tuple[Tensor, Tensor]:
-        """:meth:`conditions` on the history of executed chunks (zeros / no past after reset)."""
-        return self.conditions(f_vis, *self.past(f_vis))
 
     def joint_loss(self, loss_action: Tensor, loss_pose: Tensor) -> Tensor:
         """L = L_action + lambda * L_pose, per sample (B,)."""

@@ -88,6 +88,18 @@ class XMetaWorldEnvConfig(EnvConfig):
             "terminate_on_success": self.terminate_on_success,
         }
 
+    def get_env_processors(self):
+        """Env pre-processor that announces ``obs`` in each transition's ``info``, so a policy trained on
+        differently made observations fails clearly (:mod:`lerobot_ximitator.observation_settings`)."""
+        from lerobot.processor import PolicyProcessorPipeline
+
+        from lerobot_ximitator.observation_settings import ObservationSettingsInfoStep
+
+        return (
+            PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),
+            PolicyProcessorPipeline(steps=[]),
+        )
+
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
         """``{group: {task_id: VectorEnv of n_envs}}`` as ``lerobot.envs.factory.make_env`` returns."""
         from lerobot_ximitator.envs.x_metaworld import create_x_metaworld_envs

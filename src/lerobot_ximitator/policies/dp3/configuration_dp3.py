@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
@@ -37,6 +38,10 @@ class DP3Config(PreTrainedConfig):
         use_ema: keep an exponential moving average of the weights, updated by ``update()`` after
             every optimiser step (lerobot-train calls it), and save/evaluate the EMA weights.
         ema_power, ema_max_decay: EMA warm-up ``decay = min(max_decay, 1 - (1 + step) ** -power)``.
+        observation_settings: how the training data's observations were made (camera, crop, points,
+            state...), copied from the dataset's ``meta/x_metaworld.json`` when the policy is built for
+            training; an env that announces other settings is refused at evaluation. None: unknown.
+        check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
     """
 
     n_obs_steps: int = 2
@@ -62,6 +67,9 @@ class DP3Config(PreTrainedConfig):
     use_ema: bool = True
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
+
+    observation_settings: dict[str, Any] | None = None
+    check_observation_settings: bool = True
 
     optimizer_lr: float = 1e-4
     optimizer_betas: tuple[float, float] = (0.95, 0.999)
@@ -104,6 +112,16 @@ class DP3Config(PreTrainedConfig):
     @property
     def action_delta_indices(self) -> list[int]:
         return list(range(1 - self.n_obs_steps, 1 - self.n_obs_steps + self.horizon))
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        """Frames at each episode's end that lerobot-train never samples (its EpisodeAwareSampler reads this).
+
+        ``horizon - n_action_steps - n_obs_steps + 1``, as LeRobot's diffusion policy: the last sampled
+        frame still has all of its executed steps inside the episode, so at most K - 1 target steps are
+        padding (as in DP3).
+        """
+        return self.horizon - self.n_action_steps - self.n_obs_steps + 1
 
     @property
     def reward_delta_indices(self) -> None:

@@ -11,6 +11,7 @@ Time indexing follows LeRobot's diffusion policy: the chunk starts at the first 
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 from pathlib import Path
 
@@ -21,9 +22,14 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
+from lerobot_ximitator.core.ema import ParameterEMA, lerobot_train_is_resuming, training_state_file
 from lerobot_ximitator.core.validation import check_finite
 from lerobot_ximitator.encoders.pointnet import DP3ObservationEncoder
 from lerobot_ximitator.features import POINT_CLOUD
+from lerobot_ximitator.observation_settings import (
+    check_observation_settings,
+    read_dataset_observation_settings,
+)
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 
 
@@ -47,10 +53,15 @@ class DP3Policy(PreTrainedPolicy):
         self.action_head = DiffusionChunkHead(
             self.action_dim, config.horizon, self.feature_dim, config.action_head
         )
-        # The EMA copy is created by the first update() (i.e. only in training): a policy loaded with
-        # from_pretrained already holds the saved EMA weights and needs no second copy.
-        self._ema = None
-        self._ema_applied = False
+        # The EMA copy is created by the first update() (i.e. only in training), or restored when
+        # lerobot-train resumes (from_pretrained): a policy loaded for evaluation holds the saved EMA
+        # weights and needs no second copy.
+        self._ema: ParameterEMA | None = None
+        # Training: remember how the dataset's observations were made (checked at evaluation).
+        dataset_meta = kwargs.get("dataset_meta")
+        settings = read_dataset_observation_settings(getattr(dataset_meta, "root", None))
+        if settings is not None:
+            config.observation_settings = settings
         self.reset()
 
     # --- LeRobot API ---------------------------------------------------------------------------
@@ -66,6 +77,7 @@ class DP3Policy(PreTrainedPolicy):
             POINT_CLOUD: deque(maxlen=n),
             ACTION: deque(maxlen=self.config.n_action_steps),
         }
+        self._settings_checked = False
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Training loss.
@@ -81,24 +93,31 @@ class DP3Policy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        """The actions to execute: (B, n_action_steps, Da).
+        """The chunk API (LeRobot's async policy server calls it): the actions of ONE new chunk, (B, K, Da).
 
-        Uses the observation queues when ``select_action`` has filled them, else the batch itself
-        (which must then hold ``n_obs_steps`` frames: (B, n_obs, ...)).
+        ``batch`` is either one observation per row, as ``select_action`` takes it (``(B, P, C)``
+        points, ``(B, Ds)`` state), which joins the observation queue of the last ``n_obs_steps``
+        frames, or already stacked frames (``(B, n_obs_steps, P, C)``, ``(B, n_obs_steps, Ds)``).
+        Each call predicts a new chunk and returns its K = ``n_action_steps`` executed steps; X-
+        policies record exactly these K steps as executed (the condition of the next call).
         """
-        if any(len(q) > 0 for k, q in self._queues.items() if k != ACTION):
-            obs = {k: torch.stack(list(self._queues[k]), dim=1) for k in (OBS_STATE, POINT_CLOUD)}
+        if batch[POINT_CLOUD].ndim == 3:  # one frame per row
+            self._check_observation(batch)
+            self._push_observation(batch)
+            obs = self._stacked_observation()
         else:
             obs = {k: batch[k] for k in (OBS_STATE, POINT_CLOUD)}
-        return self.executed(self.generate_chunk(obs, noise=noise))
+            check_finite(obs, obs)
+        return self._predict_chunk(obs, noise=noise)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         """One action per env step, (B, Da); a new chunk is predicted every ``n_action_steps``."""
         self._check_observation(batch)
-        self._queues = populate_queues(self._queues, {k: batch[k] for k in (OBS_STATE, POINT_CLOUD)})
+        self._push_observation(batch)
         if len(self._queues[ACTION]) == 0:
-            self._queue_chunk(self.predict_action_chunk(batch, noise=noise))
+            actions = self._predict_chunk(self._stacked_observation(), noise=noise)
+            self._queues[ACTION].extend(actions.transpose(0, 1))
         return self._queues[ACTION].popleft()
 
     def update(self) -> None:
@@ -106,13 +125,8 @@ class DP3Policy(PreTrainedPolicy):
         if not self.config.use_ema:
             return
         if self._ema is None:
-            from diffusers.training_utils import EMAModel
-
-            self._ema = EMAModel(
-                self.parameters(), decay=self.config.ema_max_decay, use_ema_warmup=True, inv_gamma=1.0,
-                power=self.config.ema_power,
-            )  # fmt: skip
-        self._ema.step(self.parameters())
+            self._ema = self._new_ema()
+        self._ema.step()
 
     # --- building blocks (shared with X-DP3) ---------------------------------------------------
 
@@ -132,9 +146,17 @@ class DP3Policy(PreTrainedPolicy):
         start = self.config.n_obs_steps - 1
         return chunk[:, start : start + self.config.n_action_steps]
 
-    def _queue_chunk(self, actions: Tensor) -> None:
-        """Queue the (B, K, Da) executed actions of a new chunk."""
-        self._queues[ACTION].extend(actions.transpose(0, 1))
+    def _predict_chunk(self, obs: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        """A new chunk's executed actions (B, K, Da); called once per chunk (X- policies add to it)."""
+        return self.executed(self.generate_chunk(obs, noise=noise))
+
+    def _push_observation(self, batch: dict[str, Tensor]) -> None:
+        """Append one (B, ...) frame to the observation queues (the first frame fills them)."""
+        self._queues = populate_queues(self._queues, {k: batch[k] for k in (OBS_STATE, POINT_CLOUD)})
+
+    def _stacked_observation(self) -> dict[str, Tensor]:
+        """The queued frames as (B, n_obs_steps, ...) tensors."""
+        return {k: torch.stack(list(self._queues[k]), dim=1) for k in (OBS_STATE, POINT_CLOUD)}
 
     @staticmethod
     def _reduce(loss: Tensor, reduction: str) -> Tensor:
@@ -161,35 +183,79 @@ class DP3Policy(PreTrainedPolicy):
                     f"{tuple(feature.shape)}: configure the env to match (e.g. --env.num_points)"
                 )
         check_finite(batch, (POINT_CLOUD, OBS_STATE))
+        if not self._settings_checked:
+            check_observation_settings(
+                self.config.observation_settings, batch, self.config.check_observation_settings
+            )
+            self._settings_checked = True
 
-    # --- EMA weights for saving and evaluation -------------------------------------------------
+    # --- EMA weights: evaluated, saved, resumable ----------------------------------------------
+
+    def _new_ema(self) -> ParameterEMA:
+        return ParameterEMA(self, self.config.ema_max_decay, self.config.ema_power)
 
     def train(self, mode: bool = True):
         """Evaluation mode uses the EMA weights (as DP3 evaluates); training mode the raw ones."""
         super().train(mode)
         if self._ema is not None:
-            self._apply_ema(not mode)
+            self._ema.apply(not mode)
         return self
 
-    def _apply_ema(self, on: bool) -> None:
-        if on == self._ema_applied:
-            return
-        params = list(self.parameters())
-        self._ema.to(device=params[0].device)
-        if on:
-            self._ema.store(params)
-            self._ema.copy_to(params)
-        else:
-            self._ema.restore(params)
-        self._ema_applied = on
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, resume_training: bool | None = None, **kwargs):
+        """LeRobot's loader, plus the EMA training state when resuming a lerobot-train run.
+
+        The loaded weights are the EMA weights (what ``model.safetensors`` holds). When
+        ``resume_training`` (default: this process is ``lerobot-train --resume=true``) and the
+        checkpoint has ``training_state/ema_state.safetensors``, the raw weights, the EMA shadow and
+        the EMA step are restored as well: ``train()`` then continues exactly where the run stopped,
+        while ``eval()`` still evaluates the EMA weights. Fine-tuning (``--policy.path``) starts from
+        the EMA weights with a fresh EMA.
+        """
+        policy = super().from_pretrained(pretrained_name_or_path, **kwargs)
+        if resume_training is None:
+            resume_training = lerobot_train_is_resuming()
+        state_file = training_state_file(pretrained_name_or_path)
+        if resume_training and policy.config.use_ema:
+            if state_file is None or not state_file.is_file():
+                logging.warning(
+                    "resuming %s without an EMA training state (%s): training continues from the EMA weights "
+                    "with a fresh EMA", pretrained_name_or_path, state_file,
+                )  # fmt: skip
+            else:
+                policy._ema = ParameterEMA.resume(
+                    policy, state_file, policy.config.ema_max_decay, policy.config.ema_power
+                )
+                policy.train(policy.training)  # re-apply the current mode with the restored EMA
+        return policy
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        """Save the EMA weights when EMA is on (what DP3 evaluates); the raw ones are kept in memory."""
-        was_applied = self._ema_applied
-        if self._ema is not None:
-            self._apply_ema(True)
+        """``model.safetensors`` holds the EMA weights when EMA is on (what DP3 evaluates).
+
+        In a lerobot-train checkpoint (``.../<step>/pretrained_model``) the raw weights, the EMA
+        shadow and the EMA step also go to ``<step>/training_state/ema_state.safetensors`` for
+        ``--resume``. A pre-gathered ``state_dict`` (FSDP) gets its parameters replaced by the EMA ones.
+        """
+        if self._ema is None:
+            return super()._save_pretrained(save_directory, state_dict=state_dict)
+        state_file = training_state_file(save_directory)
+        if state_dict is not None:
+            ema = self._ema.ema_state_dict()
+            bad = [k for k, v in ema.items() if k not in state_dict or state_dict[k].shape != v.shape]
+            if bad:
+                raise RuntimeError(
+                    f"cannot save EMA weights into the given state dict (parameters {bad[:3]} are missing or "
+                    "sharded); train with --policy.use_ema=false under this distributed setup"
+                )
+            if state_file is not None:
+                self._ema.save_training_state(state_file, raw={k: state_dict[k] for k in ema})
+            state_dict = {**state_dict, **{k: v.to(state_dict[k]) for k, v in ema.items()}}
+            return super()._save_pretrained(save_directory, state_dict=state_dict)
+        if state_file is not None:
+            self._ema.save_training_state(state_file)
+        was_applied = self._ema.applied
+        self._ema.apply(True)
         try:
-            super()._save_pretrained(save_directory, state_dict=state_dict)
+            super()._save_pretrained(save_directory)
         finally:
-            if self._ema is not None:
-                self._apply_ema(was_applied)
+            self._ema.apply(was_applied)

@@ -18,6 +18,9 @@ def make_x_dp3_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
+    # The pose feature is filled in by validate_features(); run it here too, so the processors can be
+    # built before the policy (LeRobot builds them in either order). It is idempotent.
+    config.validate_features()
     return make_point_cloud_pre_post_processors(
-        config, dataset_stats, extra_features={OBJECT_POSE: config.pose_feature}
+        config, dataset_stats, target_features={OBJECT_POSE: config.pose_feature}
     )

@@ -1,0 +1,192 @@
+"""What turns a base policy into an X- policy, written once for x_dp3, x_act and x_rise.
+
+Two mixins, each placed before the base class:
+
+    @dataclass
+    class XDP3Config(InteractionConfigMixin, DP3Config):
+        interaction: InteractionConfig = field(default_factory=InteractionConfig)
+        pose_feature: PolicyFeature | None = None
+
+    class XDP3Policy(InteractionPolicyMixin, DP3Policy):
+        def generate_chunks(self, obs, past_actions, past_poses, has_past, noise=None): ...
+
+The config mixin adds the pose training target and the data windows; the policy mixin adds the
+inference loop around the base's chunk prediction: read the history, predict the action and pose
+chunks, keep the executed steps of both as the next condition, and report ``current_pose``.
+
+Time indexing (``../shared/DESIGN.md``): a chunk predicted at frame t covers frames
+``t + target_start .. t + target_start + H - 1`` with ``target_start = 1 - n_obs_steps``; the
+executed steps are frames ``t .. t + K - 1``; the condition of the chunk at t is frames
+``t - N .. t - 1``, and it exists ("has past") only once N steps of the episode have been executed,
+the inference twin of the training rule "no conditional frame before the episode start".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs.types import PolicyFeature
+from lerobot.utils.constants import ACTION
+from torch import Tensor
+
+from lerobot_ximitator.core.interaction import ChunkWindow, InteractionConfig, PoseActionInteraction
+from lerobot_ximitator.core.validation import check_finite
+from lerobot_ximitator.features import OBJECT_POSE
+from lerobot_ximitator.pose import num_objects
+
+MISSING_POSE_HELP = (
+    "X-Imitator policies learn from the target objects' poses: the training dataset must have the feature "
+    f"'{OBJECT_POSE}' (float32, 9 values per object: [tx, ty, tz, R00, R10, R20, R01, R11, R21], world frame). "
+    "Record MetaWorld demos that carry it with `lerobot-ximitator-record`, or add it to an existing dataset with "
+    "lerobot_ximitator.data.object_pose.add_object_pose (see docs/datasets.md). Use the base policy type "
+    "(e.g. --policy.type=dp3) to train without poses."
+)
+
+
+class InteractionConfigMixin:
+    """Config side of an X- policy. The base config supplies ``n_obs_steps`` and ``horizon`` (H).
+
+    The dataclass that mixes it in declares ``interaction: InteractionConfig`` and
+    ``pose_feature: PolicyFeature | None``. ``observation.object_pose`` is a training target, not a
+    policy input: :meth:`take_pose_feature` moves it from ``input_features`` to ``pose_feature``, so
+    the policy never asks the env for it.
+    """
+
+    interaction: InteractionConfig
+    pose_feature: PolicyFeature | None
+
+    @property
+    def window(self) -> ChunkWindow:
+        """The training window of ``action`` and ``observation.object_pose``: conditions + targets."""
+        return ChunkWindow(self.interaction.n_cond_steps, 1 - self.n_obs_steps, self.horizon)
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return self.window.indices
+
+    @property
+    def delta_indices_overrides(self) -> dict[str, list[int]]:
+        """Per-key windows that LeRobot's resolve_delta_timestamps cannot express (see data/windows.py)."""
+        return {OBJECT_POSE: self.window.indices}
+
+    def take_pose_feature(self) -> PolicyFeature:
+        """Move ``observation.object_pose`` out of ``input_features`` (idempotent) and validate it.
+
+        Called by ``validate_features`` and by the processor factories, so processors can be built
+        before the policy. Raises ValueError with the fix when the feature is missing or malformed.
+        """
+        if self.input_features and OBJECT_POSE in self.input_features:
+            self.pose_feature = self.input_features.pop(OBJECT_POSE)
+        if self.pose_feature is None:
+            raise ValueError(f"{self.type}: no '{OBJECT_POSE}' feature. {MISSING_POSE_HELP}")
+        shape = tuple(self.pose_feature.shape)
+        if len(shape) != 1:
+            raise ValueError(f"'{OBJECT_POSE}' must be a flat vector of length 9*n, got shape {shape}")
+        num_objects(shape[0])
+        return self.pose_feature
+
+    def validate_features(self) -> None:
+        self.take_pose_feature()
+        super().validate_features()
+
+    @property
+    def pose_dim(self) -> int:
+        """9n, the size of one pose vector."""
+        return self.take_pose_feature().shape[0]
+
+
+@dataclass
+class TrainingChunks:
+    """One training batch cut into the interaction's pieces (see :meth:`InteractionPolicyMixin.split_training_batch`).
+
+    past_actions (B, N, Da), past_poses (B, N, 9n): ground-truth conditions (frames t-N .. t-1).
+    target_actions (B, H, Da), target_poses (B, H, 9n): targets (frames t+target_start ..).
+    has_past (B,): False where a conditional frame lies before the episode start ("no past").
+    valid_actions, valid_poses (B, H) or None: False for padded targets (None when not masking).
+    """
+
+    past_actions: Tensor
+    past_poses: Tensor
+    target_actions: Tensor
+    target_poses: Tensor
+    has_past: Tensor
+    valid_actions: Tensor | None
+    valid_poses: Tensor | None
+
+
+class InteractionPolicyMixin:
+    """Policy side of an X- policy.
+
+    The base policy supplies ``executed(chunk)`` (the executed steps of a (B, H, D) chunk),
+    ``_predict_chunk(obs, noise)`` (called once per new chunk, by ``select_action`` and by
+    ``predict_action_chunk``), ``select_action`` and ``reset``. The X- policy supplies
+    ``self.interaction`` (a :class:`PoseActionInteraction`) and :meth:`generate_chunks`.
+    """
+
+    interaction: PoseActionInteraction
+
+    def generate_chunks(
+        self,
+        obs: dict[str, Tensor],
+        past_actions: Tensor,
+        past_poses: Tensor,
+        has_past: Tensor,
+        noise: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Full predicted chunks from stacked observations and the past condition.
+
+        Args:
+            obs: the base policy's stacked observation batch.
+            past_actions: (B, N, Da) executed actions of frames t-N .. t-1 (zeros where no past).
+            past_poses: (B, N, 9n) their predicted poses (zeros where no past).
+            has_past: (B,) bool.
+            noise: optional initial noise of the action head (diffusion heads).
+        Returns:
+            actions (B, H, Da) and poses (B, H, 9n), normalised, covering frames t + target_start ...
+        """
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        super().reset()
+        # The base __init__ calls reset() before the interaction module exists.
+        if "interaction" in getattr(self, "_modules", {}):
+            self.interaction.reset_inference()
+        # (B, 9n) normalised pose predicted for the frame of the last action select_action returned.
+        self.current_pose: Tensor | None = None
+
+    def _predict_chunk(self, obs: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        """One new chunk: condition on the history, predict, record the executed steps. -> (B, K, Da)."""
+        reference = next(v for v in obs.values() if isinstance(v, Tensor))
+        past_actions, past_poses, has_past = self.interaction.past(reference)
+        actions, poses = self.generate_chunks(obs, past_actions, past_poses, has_past, noise=noise)
+        actions, poses = self.executed(actions), self.executed(poses)
+        self.interaction.record(actions, poses)
+        return actions
+
+    def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        action = super().select_action(batch, noise=noise)
+        self.current_pose = self.interaction.pop_pose()
+        return action
+
+    def split_training_batch(self, batch: dict[str, Tensor], mask_padding: bool) -> TrainingChunks:
+        """Cut ``action`` / ``observation.object_pose`` windows (B, W, D) into conditions and targets."""
+        if OBJECT_POSE not in batch:
+            raise KeyError(f"the training batch has no '{OBJECT_POSE}'. {MISSING_POSE_HELP}")
+        check_finite(batch, (ACTION, OBJECT_POSE))
+        window = self.config.window
+        action_pad, pose_pad = batch[f"{ACTION}_is_pad"], batch[f"{OBJECT_POSE}_is_pad"]
+        past_actions, target_actions = window.split(batch[ACTION])
+        past_poses, target_poses = window.split(batch[OBJECT_POSE])
+        valid_actions = valid_poses = None
+        if mask_padding:
+            valid_actions = ~window.split_flags(action_pad)[1]
+            valid_poses = ~window.split_flags(pose_pad)[1]
+        return TrainingChunks(
+            past_actions=past_actions,
+            past_poses=past_poses,
+            target_actions=target_actions,
+            target_poses=target_poses,
+            has_past=window.has_past(action_pad) & window.has_past(pose_pad),
+            valid_actions=valid_actions,
+            valid_poses=valid_poses,
+        )

@@ -1,0 +1,107 @@
+"""Observation settings travel with the checkpoint, so evaluation in a differently configured env fails clearly.
+
+A point-cloud policy only works on observations made the way its training data was made: the same
+camera, image size, crop box, number of points and state definition. The recorder writes these
+settings into the dataset (``meta/x_metaworld.json``, key ``"obs"``); a policy trained on that
+dataset copies them into its config (``observation_settings``, saved in ``config.json``); the
+``x_metaworld`` env announces its own settings in every transition's ``info`` through its env
+pre-processor (:class:`ObservationSettingsInfoStep`); and the policy compares the two at the first
+step after every ``reset()``. ``--policy.check_observation_settings=false`` evaluates anyway.
+
+Datasets without the file (made elsewhere) and envs that do not announce settings are not checked.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lerobot.configs.types import PipelineFeatureType, PolicyFeature
+from lerobot.processor import InfoProcessorStep
+
+from lerobot_ximitator.features import OBSERVATION_SIDECAR
+
+INFO_KEY = "x_observation_settings"
+"""Key of the env's observation settings in a transition's / batch's ``info`` dict."""
+
+
+def read_dataset_observation_settings(root: str | Path | None) -> dict[str, Any] | None:
+    """The observation settings a dataset was recorded with, or None if it does not say.
+
+    Raises ValueError if the file exists but is not valid JSON (a damaged dataset should not train
+    silently without its settings).
+    """
+    if root is None:
+        return None
+    path = Path(root) / OBSERVATION_SIDECAR
+    if not path.is_file():
+        return None
+    try:
+        settings = json.loads(path.read_text()).get("obs")
+    except (json.JSONDecodeError, AttributeError) as e:
+        raise ValueError(f"{path} is not a valid observation-settings file ({e}); re-record the dataset") from e
+    return dict(settings) if isinstance(settings, dict) else None
+
+
+def settings_differences(trained: dict[str, Any], env: dict[str, Any]) -> list[str]:
+    """Human-readable differences ``"name: trained X, env Y"``, for every key of either dict."""
+    out = []
+    for key in sorted(set(trained) | set(env)):
+        a, b = trained.get(key, "<absent>"), env.get(key, "<absent>")
+        if _normalised(a) != _normalised(b):
+            out.append(f"{key}: trained with {a!r}, env has {b!r}")
+    return out
+
+
+def _normalised(value: Any) -> Any:
+    # JSON turns tuples into lists; compare the two alike.
+    if isinstance(value, (list, tuple)):
+        return [_normalised(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _normalised(v) for k, v in value.items()}
+    return value
+
+
+def check_observation_settings(trained: dict[str, Any] | None, batch: dict[str, Any], enabled: bool) -> None:
+    """Raise ValueError if the env that made ``batch`` announces settings other than ``trained``.
+
+    Args:
+        trained: the policy config's ``observation_settings`` (None: unknown, nothing to check).
+        batch: a pre-processed batch; the env's settings are in ``batch["info"][INFO_KEY]`` when the
+            env's pre-processor added them.
+        enabled: the policy config's ``check_observation_settings``.
+    """
+    if not enabled or trained is None:
+        return
+    info = batch.get("info")
+    env = info.get(INFO_KEY) if isinstance(info, dict) else None
+    if env is None:
+        return
+    diffs = settings_differences(trained, env)
+    if diffs:
+        raise ValueError(
+            "the env's observation settings differ from the ones this policy was trained with:\n  "
+            + "\n  ".join(diffs)
+            + "\nConfigure the env like the training data (e.g. --env.obs.<name>=<trained value>), or pass "
+            "--policy.check_observation_settings=false to evaluate anyway."
+        )
+
+
+@dataclass
+class ObservationSettingsInfoStep(InfoProcessorStep):
+    """Env pre-processor step: put the env's observation settings into every transition's ``info``."""
+
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def info(self, info: dict[str, Any]) -> dict[str, Any]:
+        return {**info, INFO_KEY: self.settings}
+
+    def get_config(self) -> dict[str, Any]:
+        return {"settings": self.settings}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features

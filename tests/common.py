@@ -29,14 +29,16 @@ def small_head() -> DiffusionHeadConfig:
     return DiffusionHeadConfig(down_dims=(32, 64), diffusion_step_embed_dim=32, num_inference_steps=4)
 
 
-def make_policy(kind: str, pose_dim: int = 9, **overrides):
+def make_policy(kind: str, pose_dim: int = 9, dataset_meta=None, **overrides):
+    """A small dp3 / x_dp3 on CPU; ``overrides`` are config fields, ``dataset_meta`` goes to the policy."""
     out = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(DA,))}
     common = dict(output_features=out, device="cpu", action_head=small_head(), **overrides)
     if kind == "dp3":
-        return DP3Policy(DP3Config(input_features=features(None), **common))
+        return DP3Policy(DP3Config(input_features=features(None), **common), dataset_meta=dataset_meta)
     inter = overrides.pop("interaction", None) or InteractionConfig(pose_head=small_head())
     common.pop("interaction", None)
-    return XDP3Policy(XDP3Config(input_features=features(pose_dim), interaction=inter, **common))
+    config = XDP3Config(input_features=features(pose_dim), interaction=inter, **common)
+    return XDP3Policy(config, dataset_meta=dataset_meta)
 
 
 def train_batch(policy, batch_size: int = 4, seed: int = 0) -> dict[str, torch.Tensor]:

@@ -237,3 +237,75 @@ def test_x_dp3_masked_loss_is_finite():
     batch["observation.object_pose_is_pad"][:, -4:] = True
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and set(info) == {"loss_action", "loss_pose"}
+
+
+# --- the chunk API, data windows at episode ends, observation settings -------------------------------
+
+
+def test_predict_action_chunk_records_each_chunk_once_and_select_action_does_not_double_record():
+    policy = make_policy("x_dp3").eval()
+    policy.predict_action_chunk(env_obs(2, seed=0))
+    assert policy.interaction.history.num_filled.tolist() == [8, 8]
+    first = policy.interaction.history.actions.clone()
+    chunk = policy.predict_action_chunk(env_obs(2, seed=1))  # conditions on the first chunk's steps
+    assert torch.equal(policy.interaction.history.actions, chunk)  # the window now holds exactly chunk 2
+    assert not torch.equal(first, chunk)
+    policy.reset()
+    for s in range(8):  # one chunk through select_action: recorded once, not once per step
+        policy.select_action(env_obs(2, seed=s))
+    assert policy.interaction.history.num_filled.tolist() == [8, 8]
+
+
+@pytest.mark.parametrize("kind", ["dp3", "x_dp3"])
+def test_drop_n_last_frames_pads_at_most_k_minus_1_targets(kind, tmp_path):
+    """Through LeRobot's own sampler (what lerobot-train builds from drop_n_last_frames)."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.sampler import EpisodeAwareSampler
+    from tiny_dataset import make_tiny_dataset
+
+    cfg = make_policy(kind).config
+    assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1 == 7
+    tiny = make_tiny_dataset(tmp_path / "ds", num_episodes=2, episode_length=20)
+    ds = LeRobotDataset("local/tiny", root=tiny.root, delta_timestamps=resolve_delta_timestamps(cfg, tiny.meta))
+    eps = ds.meta.episodes
+    sampler = EpisodeAwareSampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=cfg.drop_n_last_frames)
+    target = slice(len(cfg.action_delta_indices) - cfg.horizon, None)  # the target part of the action window
+    padded = [int(ds[i]["action_is_pad"][target].sum()) for i in sampler]
+    assert max(padded) == cfg.n_action_steps - 1  # the last kept frame of each episode
+    assert len(padded) == 2 * (20 - cfg.drop_n_last_frames)
+
+
+SETTINGS = {"camera_name": "corner2", "num_points": 64, "crop_min": [-0.5, 0.2, 0.0], "state": "tcp_fingers"}
+
+
+def test_observation_settings_mismatch_is_a_clear_error_and_can_be_overridden():
+    from lerobot_ximitator.observation_settings import INFO_KEY
+
+    policy = make_policy("x_dp3", observation_settings=dict(SETTINGS)).eval()
+    same = {**env_obs(1), "info": {INFO_KEY: {**SETTINGS, "crop_min": (-0.5, 0.2, 0.0)}}}  # tuples == lists
+    policy.select_action(same)
+    other = {**env_obs(1), "info": {INFO_KEY: {**SETTINGS, "crop_min": [-0.5, 0.3, 0.0], "state": "hand_gripper"}}}
+    policy.reset()
+    with pytest.raises(ValueError, match=r"(?s)crop_min: trained with \[-0\.5, 0\.2, 0\.0\].*state:.*check_observation_settings=false"):
+        policy.select_action(other)
+    policy = make_policy("x_dp3", observation_settings=dict(SETTINGS), check_observation_settings=False).eval()
+    policy.select_action(other)  # knowingly evaluated elsewhere
+    make_policy("x_dp3").eval().select_action(other)  # trained on data that does not say: nothing to check
+
+
+def test_observation_settings_are_read_from_the_training_dataset(tmp_path):
+    import json
+    from types import SimpleNamespace
+
+    from lerobot_ximitator.features import OBSERVATION_SIDECAR
+
+    (tmp_path / "meta").mkdir()
+    (tmp_path / OBSERVATION_SIDECAR).write_text(json.dumps({"obs": SETTINGS, "seed": 0}))
+    policy = make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))
+    assert policy.config.observation_settings == SETTINGS
+    policy.save_pretrained(tmp_path / "ckpt")
+    assert type(policy).from_pretrained(tmp_path / "ckpt").config.observation_settings == SETTINGS
+    (tmp_path / OBSERVATION_SIDECAR).write_text("{not json")
+    with pytest.raises(ValueError, match="not a valid observation-settings file"):
+        make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))

@@ -1,0 +1,118 @@
+"""The time indexing of every X- policy at inference, pinned with chunks whose values are frame indices.
+
+``generate_chunks`` (the one method each X- policy implements) is replaced by a stub that returns,
+for a chunk predicted at frame t, actions and poses equal to the absolute frame index of each chunk
+step (``t + target_start + j``, plus a per-row offset). Everything else is the policy's own code:
+the observation queues, the executed slice, the history of executed chunks and ``current_pose``.
+So the test asserts, for several (K, N):
+
+* the action returned at step t is frame t, and ``current_pose`` at step t is the pose of frame t;
+* the condition of every chunk is exactly frames t-N .. t-1 (actions and poses);
+* ``has_past`` is the training rule (no conditional frame before the episode start).
+
+Add a policy type to ``X_POLICIES`` when it lands (x_act, x_rise); the test is the same.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from common import env_obs, make_policy
+
+from lerobot_ximitator.core.interaction import InteractionConfig
+
+ROW_OFFSET = 1000.0  # row b's frame values are offset by b * ROW_OFFSET: rows must never mix
+
+
+def _x_dp3(n_action_steps: int, n_cond_steps: int):
+    from common import small_head
+
+    return make_policy(
+        "x_dp3",
+        n_action_steps=n_action_steps,
+        interaction=InteractionConfig(n_cond_steps=n_cond_steps, pose_head=small_head()),
+    )
+
+
+X_POLICIES = {"x_dp3": _x_dp3}
+K_N = [(8, 8), (3, 8), (12, 4), (15, 8)]
+
+
+class FrameIndexChunks:
+    """Stub ``generate_chunks``: chunks filled with absolute frame indices; records every condition."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.now = 0  # the absolute frame of the current call, set by the driver
+        self.calls: list[dict] = []
+
+    def __call__(self, obs, past_actions, past_poses, has_past, noise=None):
+        cfg = self.policy.config
+        batch = past_actions.shape[0]
+        start = self.now + cfg.window.target_start
+        frames = torch.arange(start, start + cfg.horizon, dtype=torch.float32)  # (H,)
+        rows = torch.arange(batch, dtype=torch.float32)[:, None] * ROW_OFFSET  # (B, 1)
+        values = (frames[None] + rows)[..., None]  # (B, H, 1)
+        actions = values.expand(batch, cfg.horizon, self.policy.action_dim).clone()
+        poses = values.expand(batch, cfg.horizon, cfg.pose_dim).clone()
+        self.calls.append(
+            {"t": self.now, "past_actions": past_actions.clone(), "past_poses": past_poses.clone(), "has_past": has_past.clone()}
+        )
+        return actions, poses
+
+
+def _expected(t: int, batch: int, dim: int) -> torch.Tensor:
+    return (t + torch.arange(batch, dtype=torch.float32) * ROW_OFFSET)[:, None].expand(batch, dim)
+
+
+def _check_conditions(policy, calls: list[dict], n: int, batch: int) -> None:
+    window = policy.config.window
+    for call in calls:
+        t = call["t"]
+        # training rule: a sample at frame t has a past iff none of its conditional frames is padding
+        is_pad = torch.tensor([[t + i < 0 for i in window.indices]])
+        assert call["has_past"].tolist() == [bool(window.has_past(is_pad))] * batch, f"has_past at t={t}"
+        if t >= n:
+            want = torch.stack([_expected(t - n + i, batch, 1)[:, 0] for i in range(n)], dim=1)  # (B, N)
+            for key in ("past_actions", "past_poses"):
+                got = call[key]
+                assert torch.equal(got, want[..., None].expand_as(got)), f"{key} at t={t}: {got[:, :, 0]}"
+
+
+@pytest.mark.parametrize("policy_type", sorted(X_POLICIES))
+@pytest.mark.parametrize(("k", "n"), K_N)
+def test_select_action_time_indexing(policy_type, k, n):
+    policy = X_POLICIES[policy_type](k, n).eval()
+    stub = FrameIndexChunks(policy)
+    policy.generate_chunks = stub
+    batch, steps = 2, 3 * max(k, n) + 2
+    for t in range(steps):
+        stub.now = t
+        action = policy.select_action(env_obs(batch, seed=t))
+        assert torch.equal(action, _expected(t, batch, policy.action_dim)), f"action at t={t}"
+        assert torch.equal(policy.current_pose, _expected(t, batch, policy.config.pose_dim)), f"pose at t={t}"
+    assert [c["t"] for c in stub.calls] == list(range(0, steps, k))  # a new chunk every K steps
+    _check_conditions(policy, stub.calls, n, batch)
+
+    policy.reset()  # a new episode: no past again, and the clock restarts
+    stub.calls.clear()
+    stub.now = 0
+    policy.select_action(env_obs(batch))
+    assert not stub.calls[0]["has_past"].any()
+
+
+@pytest.mark.parametrize("policy_type", sorted(X_POLICIES))
+@pytest.mark.parametrize(("k", "n"), K_N)
+def test_predict_action_chunk_time_indexing(policy_type, k, n):
+    """The chunk API (LeRobot's async policy server): each call is one chunk of K executed steps."""
+    policy = X_POLICIES[policy_type](k, n).eval()
+    stub = FrameIndexChunks(policy)
+    policy.generate_chunks = stub
+    batch = 2
+    for call in range(4):
+        stub.now = t = call * k
+        chunk = policy.predict_action_chunk(env_obs(batch, seed=call))
+        assert chunk.shape == (batch, k, policy.action_dim)
+        want = torch.stack([_expected(t + j, batch, policy.action_dim) for j in range(k)], dim=1)
+        assert torch.equal(chunk, want), f"chunk at t={t}"
+    _check_conditions(policy, stub.calls, n, batch)

@@ -1,7 +1,9 @@
 """End to end on MetaWorld through the stock command lines: record -> lerobot-train x_dp3 ->
-lerobot-eval --env.type=x_metaworld (batch 2), then the pose diagnostics on the same checkpoint."""
+lerobot-eval --env.type=x_metaworld (batch 2) and the pose diagnostics on the same checkpoint, plus
+the clear errors for an env that does not match the checkpoint."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -11,61 +13,94 @@ import pytest
 from test_train_e2e import tiny_train_args
 
 BIN = Path(sys.executable).parent
+ENV_ARGS = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=24", "--env.obs.num_points=64"]
 
 
-def run(args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
+def run(args: list[str], timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
     proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    if ok:
+        assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
     return proc
 
 
-def record_and_train(tmp_path: Path, num_episodes: int, steps: int) -> Path:
-    """Record reach-v3 demos (64 points, no image) and train a tiny x_dp3; return its checkpoint."""
-    data = tmp_path / "reach"
-    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", f"--num_episodes={num_episodes}", "--seed=0",
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """Record 2 reach-v3 demos (64 points, no image) and train a tiny x_dp3 for 2 steps."""
+    tmp = tmp_path_factory.mktemp("e2e")
+    data = tmp / "reach"
+    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
          "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
          "--obs.num_points=64", "--progress=false"])  # fmt: skip
-    train = tmp_path / "train"
-    args = tiny_train_args(data, train, "x_dp3", steps=steps)
+    train = tmp / "train"
+    args = tiny_train_args(data, train, "x_dp3", steps=2)
     args[2] = "--dataset.repo_id=local/reach"
     run(args)
-    return train / "checkpoints" / "last" / "pretrained_model"
+    ckpt = train / "checkpoints" / "last" / "pretrained_model"
+    # the checkpoint remembers how its training observations were made
+    settings = json.loads((ckpt / "config.json").read_text())["observation_settings"]
+    assert settings == json.loads((data / "meta" / "x_metaworld.json").read_text())["obs"]
+    return ckpt
 
 
 @pytest.mark.slow
-def test_record_train_eval_x_metaworld(tmp_path):
-    ckpt = record_and_train(tmp_path, num_episodes=2, steps=2)
-
-    env_args = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=24", "--env.obs.num_points=64"]
+def test_lerobot_eval_x_metaworld(checkpoint, tmp_path):
     out = tmp_path / "eval"
-    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", *env_args,
-         "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={out}"])  # fmt: skip
+    run([str(BIN / "lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
+         "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=1000", f"--output_dir={out}"])  # fmt: skip
     info = json.loads((out / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 2
-    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
-    assert len(info["per_task"][0]["metrics"]["successes"]) == 2  # one result per batch row
-
-    pose = tmp_path / "pose"
-    run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", *env_args,
-         "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={pose}"])  # fmt: skip
-    result = json.loads((pose / "pose_errors.json").read_text())
-    assert len(result["episodes"]) == 2
-    for ep in result["episodes"]:
-        assert len(ep["trans_cm"]) > 0 and len(ep["trans_cm"]) == len(ep["rot_deg"]) == len(ep["true"])
-        assert all(v >= 0 for step in ep["trans_cm"] for v in step)
-    assert (pose / "pose_errors.png").exists() and (pose / "pose_trajectories.png").exists()
+    metrics = info["per_task"][0]["metrics"]
+    overall = info["overall"]
+    successes, sums, maxes = metrics["successes"], metrics["sum_rewards"], metrics["max_rewards"]
+    assert overall["n_episodes"] == 2 and len(successes) == len(sums) == len(maxes) == 2  # one per batch row
+    assert all(isinstance(s, bool) for s in successes)
+    assert overall["pc_success"] == pytest.approx(100 * sum(successes) / 2)
+    assert overall["avg_sum_reward"] == pytest.approx(sum(sums) / 2)
+    assert overall["avg_max_reward"] == pytest.approx(sum(maxes) / 2)
+    # MetaWorld's reward lies in [0, 10] per step; at most 24 steps per episode
+    for total, best in zip(sums, maxes, strict=True):
+        assert math.isfinite(total) and 0 < best <= 10 and best <= total <= 24 * 10
+    assert sums[0] != sums[1]  # seeds 1000 and 1001 place the goal differently: two real episodes
+    assert info["per_group"]["reach-v3"]["pc_success"] == overall["pc_success"]
+    videos = [Path(v) for v in metrics["video_paths"]]
+    assert len(videos) == 2 and all(v.is_file() and v.stat().st_size > 0 for v in videos)
 
 
 @pytest.mark.slow
-def test_eval_with_mismatched_point_count_is_a_clear_error(tmp_path):
-    ckpt = record_and_train(tmp_path, num_episodes=1, steps=1)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(
-        [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=x_metaworld",
+def test_pose_diagnostics_run_every_episode_when_episodes_exceed_the_batch(checkpoint, tmp_path):
+    """n_episodes > batch_size: every episode is a fresh rollout, not a replay of a frozen state."""
+    out = tmp_path / "pose"
+    run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
+         "--eval.n_episodes=3", "--eval.batch_size=2", "--seed=5", f"--output_dir={out}"])  # fmt: skip
+    result = json.loads((out / "pose_errors.json").read_text())
+    episodes = result["episodes"]
+    assert [ep["seed"] for ep in episodes] == [5, 6, 7]
+    assert len({tuple(ep["true"][0][:3]) for ep in episodes}) == 3  # three different initial goal positions
+    for ep in episodes:
+        assert ep["steps"] == len(ep["trans_cm"]) == len(ep["rot_deg"]) == len(ep["true"]) == len(ep["pred"]) > 1
+        assert all(v >= 0 for step in ep["trans_cm"] for v in step)
+    assert result["summary"]["n_episodes"] == 3
+    assert (out / "pose_errors.png").exists() and (out / "pose_trajectories.png").exists()
+
+
+@pytest.mark.slow
+def test_eval_with_mismatched_point_count_is_a_clear_error(checkpoint, tmp_path):
+    proc = run(
+        [str(BIN / "lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=x_metaworld",
          "--env.task=reach-v3", "--env.episode_length=8", "--env.obs.num_points=128", "--eval.n_episodes=1",
          "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}"],
-        env=env, capture_output=True, text=True, timeout=600,
+        ok=False,
     )  # fmt: skip
     assert proc.returncode != 0
     assert "trained on (64, 3)" in proc.stderr + proc.stdout
+
+
+@pytest.mark.slow
+def test_eval_with_other_observation_settings_is_a_clear_error_unless_overridden(checkpoint, tmp_path):
+    """Same shapes, another crop box: only the saved observation settings can tell."""
+    args = [str(BIN / "lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
+            "--env.obs.crop_max=[0.55,1.05,0.3]", "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1"]  # fmt: skip
+    proc = run([*args, f"--output_dir={tmp_path / 'refused'}"], ok=False)
+    assert proc.returncode != 0
+    assert "crop_max: trained with [0.55, 1.05, 0.6], env has [0.55, 1.05, 0.3]" in proc.stderr + proc.stdout
+    run([*args, "--policy.check_observation_settings=false", f"--output_dir={tmp_path / 'knowingly'}"])

@@ -5,8 +5,9 @@ At every env step an X- policy has predicted the target objects' pose for the cu
 simulator's ground truth (``info["object_pose"]`` of the ``x_metaworld`` env, never shown to the
 policy) in centimetres and degrees, and saves:
 
-* ``pose_errors.json``: per episode, per step translation error (cm) and rotation error (deg) for
-  every object, the predicted and true poses, and whether the episode succeeded;
+* ``pose_errors.json``: per episode its reset seed, its number of steps, per step translation error
+  (cm) and rotation error (deg) for every object, the predicted and true poses, and whether the
+  episode succeeded. Episode k is reset with seed ``--seed + k`` (as lerobot-eval seeds its episodes);
 * ``pose_errors.png``: the error curves over each episode;
 * ``pose_trajectories.png``: predicted vs true object positions (x, y, z) over the first episode.
 
@@ -25,7 +26,7 @@ import torch
 from lerobot.configs import parser
 from lerobot.configs.eval import EvalPipelineConfig
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
-from lerobot.envs.utils import preprocess_observation
+from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.utils import init_logging
 
@@ -53,7 +54,11 @@ def rollout_pose_errors(
             f"policy type '{policy.name}' has no pose branch: pose diagnostics need an X- policy"
         )
     n = env.num_envs
-    observation, info = env.reset(seed=[seed + i for i in range(n)])
+    seeds = [seed + i for i in range(n)]
+    # LeRobot's FreezeAfterEpisodeEnd wrapper (lerobot-eval's envs, ours) keeps a finished row frozen
+    # until a reset carries NEW_ROLLOUT_OPTION: without it a second batch would replay the first
+    # batch's final states.
+    observation, info = env.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
     policy.reset()
     done = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
@@ -85,6 +90,8 @@ def rollout_pose_errors(
             break
     for i, row in enumerate(rows):
         row["success"] = bool(success[i])
+        row["seed"] = seeds[i]
+        row["steps"] = len(row["trans_cm"])
     return rows
 
 

@@ -215,6 +215,9 @@ def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repea
     datasets = {
         name: LeRobotDataset("local/tiny", root=root, delta_timestamps=dt) for name, dt in deltas.items()
     }
+    if windows.fast_reads_enabled():  # what lerobot-train's make_dataset gives both dp3 and x_dp3
+        for ds in datasets.values():
+            windows.accelerate(ds)
     num_batches = min(num_batches, len(datasets["dp3"]) // DATA_BATCH)
     med = interleaved({n: make_load_pass(ds, num_batches) for n, ds in datasets.items()}, repeats, warmup=1)
     windows_used = {n: {k: len(v) for k, v in dt.items()} for n, dt in deltas.items()}

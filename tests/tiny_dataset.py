@@ -78,3 +78,46 @@ def make_tiny_dataset(
         ds.save_episode()
     ds.finalize()
     return ds
+
+
+MIXED_IMAGE_SHAPE = (8, 8, 3)
+
+
+def make_mixed_dataset(root: Path, num_episodes: int = 3, episode_length: int = 8, seed: int = 0) -> LeRobotDataset:
+    """Write and finalize a tiny dataset with the X- features plus columns of other types, and return it.
+
+    Besides the float32 point cloud (64, 3), state (4,), object pose (9,) and action (4,) of
+    :func:`make_tiny_dataset` it has ``observation.image`` (an image, (8, 8, 3) uint8, stored in the
+    parquet files, no video), ``observation.extra_f64`` (float64, (3,)) and ``observation.counter``
+    (int64, (1,), values above 2**32 so that a 4-byte read would be wrong).
+    """
+    rng = np.random.default_rng(seed)
+    features = tiny_features()
+    features["observation.image"] = {
+        "dtype": "image",
+        "shape": MIXED_IMAGE_SHAPE,
+        "names": ["height", "width", "channels"],
+    }
+    features["observation.extra_f64"] = {"dtype": "float64", "shape": (3,), "names": ["a", "b", "c"]}
+    features["observation.counter"] = {"dtype": "int64", "shape": (1,), "names": ["count"]}
+    ds = LeRobotDataset.create(repo_id="local/mixed", fps=FPS, features=features, root=root, use_videos=False)
+    for episode in range(num_episodes):
+        for t in range(episode_length):
+            pose = pose9d_from_matrix_np(_rot_z(0.1 * t), rng.uniform(-0.2, 0.2, 3))
+            ds.add_frame(
+                {
+                    "observation.point_cloud": rng.normal(0, 0.1, (NUM_POINTS, 3)).astype(np.float32),
+                    "observation.state": rng.normal(0, 0.1, STATE_DIM).astype(np.float32),
+                    "observation.object_pose": pose.astype(np.float32),
+                    "action": rng.uniform(-0.02, 0.02, ACTION_DIM).astype(np.float32),
+                    "observation.image": rng.integers(0, 256, MIXED_IMAGE_SHAPE, dtype=np.uint8),
+                    # more precision than float32 holds: LeRobot's read returns float32, and the fast
+                    # path must round exactly as it does
+                    "observation.extra_f64": rng.normal(0, 1, 3) + 1e-9,
+                    "observation.counter": np.array([2**33 + 1000 * episode + t], dtype=np.int64),
+                    "task": "follow the object",
+                }
+            )
+        ds.save_episode()
+    ds.finalize()
+    return ds

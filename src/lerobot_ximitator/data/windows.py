@@ -1,122 +1,306 @@
-"""Per-feature time windows for LeRobot 0.6.1's data loader: the one place that adapts LeRobot internals.
+"""Per-feature time windows and fast column reads for LeRobot 0.6.1's data loader.
 
-LeRobot 0.6.1's ``resolve_delta_timestamps`` gives EVERY ``observation.*`` key the same
-``observation_delta_indices``. X- policies need ``observation.object_pose`` over the conditional
-and target window ``[t-N, t+1-n_obs+H)`` (23 frames for X-DP3's defaults) while point clouds and
-state stay at the ``n_obs_steps`` frames; widening every observation key would drag 23 point
-clouds per sample through the loader.
+This is the one place that adapts LeRobot internals. Both adaptations act only on datasets that
+``lerobot.datasets.factory`` builds for one of this package's policy configs; every other dataset
+(``--policy.type=act``/``diffusion``/..., or a ``LeRobotDataset`` made by user code) is LeRobot's own,
+untouched.
 
-A policy config may define ``delta_indices_overrides -> dict[str, list[int]]``; :func:`install`
-wraps ``lerobot.datasets.factory.resolve_delta_timestamps`` (which ``make_dataset`` calls by its
-module-global name) so that these per-key windows replace the shared one. Configs without the
-property are untouched.
+1. **Per-key windows.** LeRobot 0.6.1's ``resolve_delta_timestamps`` gives EVERY ``observation.*`` key
+   the same ``observation_delta_indices``. X- policies need ``observation.object_pose`` over the
+   conditional and target window ``[t-N, t+1-n_obs+H)`` (23 frames for X-DP3's defaults) while point
+   clouds and state stay at the ``n_obs_steps`` frames; widening every observation key would drag 23
+   point clouds per sample through the loader. A policy config may define
+   ``delta_indices_overrides -> dict[str, list[int]]``; :func:`install` wraps
+   ``lerobot.datasets.factory.resolve_delta_timestamps`` (which ``make_dataset`` and
+   ``make_train_eval_datasets`` call by its module-global name) so that these per-key windows replace
+   the shared one. Configs without the property are untouched.
 
-It also makes windowed reads fast (:class:`ColumnCachedDatasetReader`, see below).
-:func:`check_lerobot_compatibility` fails loudly when a LeRobot upgrade moves or changes what
-either adaptation relies on; the test suite calls it.
+2. **Fast column reads** (:class:`ColumnCachedDatasetReader`), scoped to configs that ask for them
+   (:func:`wants_fast_reads`). The wrapped ``resolve_delta_timestamps`` marks the windows it resolves
+   for such a config (:class:`FastReadWindows`, a ``dict``); :func:`install` also replaces the name
+   ``LeRobotDataset`` *inside* ``lerobot.datasets.factory`` (the only module whose code calls it that
+   way: ``make_dataset`` and ``make_train_eval_datasets``, i.e. what ``lerobot-train`` runs) by
+   :func:`make_lerobot_dataset`, which builds LeRobot's own ``LeRobotDataset`` and switches its reader
+   to the cached one only when the windows carry the mark. ``LeRobotDataset``, ``DatasetReader`` and
+   ``lerobot.datasets.lerobot_dataset`` are not modified.
+
+:func:`check_lerobot_compatibility` fails loudly when a LeRobot upgrade moves or changes what either
+adaptation relies on; the test suite calls it. ``LEROBOT_XIMITATOR_FAST_READS=0`` turns the fast
+reads off (the windows stay).
 """
 
 from __future__ import annotations
 
 import functools
 import inspect
+import logging
 import os
+from dataclasses import dataclass, field
+from typing import Any
 
+import datasets
 import lerobot.datasets.factory as lerobot_dataset_factory
-import lerobot.datasets.lerobot_dataset as lerobot_dataset_module
+import numpy as np
 import torch
 from lerobot.datasets.dataset_reader import DatasetReader
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-_ORIGINAL = lerobot_dataset_factory.resolve_delta_timestamps
+logger = logging.getLogger(__name__)
+
+# Captured at import, before install() replaces the factory's names, so that the wrappers (and the
+# compatibility check) always reach LeRobot's own objects.
+_ORIGINAL_RESOLVE = lerobot_dataset_factory.resolve_delta_timestamps
+_ORIGINAL_DATASET = lerobot_dataset_factory.LeRobotDataset
 _MARK = "_ximitator_windows"
 
+FAST_READS_ENV = "LEROBOT_XIMITATOR_FAST_READS"
+"""Environment variable: ``0`` keeps LeRobot's own reader for every dataset."""
 
-def resolve_delta_timestamps(cfg, ds_meta) -> dict[str, list] | None:
-    """LeRobot's resolution, then the config's per-key overrides for keys the dataset has."""
-    delta_timestamps = _ORIGINAL(cfg, ds_meta)
+MAX_BYTES_ENV = "LEROBOT_XIMITATOR_FAST_READS_MAX_BYTES"
+"""Environment variable: overrides :data:`MAX_CACHED_BYTES` (an integer number of bytes)."""
+
+MAX_CACHED_BYTES = 1024**3
+"""The most one cached reader holds, all its columns together (1 GiB).
+
+The budget is per reader and per process: each DataLoader worker builds its own copy (lerobot-train's
+default ``spawn`` context pickles the dataset without the cache, see
+:meth:`ColumnCachedDatasetReader.__getstate__`), so ``num_workers=W`` may hold W times this. A column
+that does not fit in what is left stays on LeRobot's read path."""
+
+
+# --------------------------------------------------------------------------------------------
+# Scoping: which configs get fast reads
+# --------------------------------------------------------------------------------------------
+
+
+def fast_reads_enabled() -> bool:
+    """False when ``LEROBOT_XIMITATOR_FAST_READS=0`` (read at every dataset construction)."""
+    return os.environ.get(FAST_READS_ENV, "1") != "0"
+
+
+def wants_fast_reads(cfg: Any) -> bool:
+    """Whether datasets made for this policy config should use :class:`ColumnCachedDatasetReader`.
+
+    A config may say so explicitly with a ``fast_column_reads`` attribute (True or False). Without
+    one, the answer is True exactly for this package's configs and their subclasses (dp3, x_dp3 and
+    future X- policies: classes defined under ``lerobot_ximitator``), False for everything else
+    (LeRobot's act, diffusion, ..., reward models, other plugins).
+    """
+    explicit = getattr(cfg, "fast_column_reads", None)
+    if explicit is not None:
+        return bool(explicit)
+    return any(klass.__module__.startswith("lerobot_ximitator.") for klass in type(cfg).__mro__)
+
+
+class FastReadWindows(dict):
+    """``delta_timestamps`` (feature key -> offsets in seconds) resolved for a config that wants fast reads.
+
+    A plain ``dict`` to LeRobot; the type is the mark :func:`make_lerobot_dataset` looks for. It carries
+    the decision from ``resolve_delta_timestamps`` (which sees the config) to the dataset constructor
+    (which does not), with no global state.
+    """
+
+
+# --------------------------------------------------------------------------------------------
+# The two factory hooks
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_delta_timestamps(cfg: Any, ds_meta: Any) -> dict[str, list] | None:
+    """LeRobot's resolution, then the config's per-key overrides for keys the dataset has.
+
+    Returns a :class:`FastReadWindows` when ``cfg`` wants fast reads, else what LeRobot would return
+    (a ``dict`` or None).
+    """
+    delta_timestamps = _ORIGINAL_RESOLVE(cfg, ds_meta)
     overrides = getattr(cfg, "delta_indices_overrides", None)
-    if not overrides:
-        return delta_timestamps
-    delta_timestamps = dict(delta_timestamps or {})
-    for key, indices in overrides.items():
-        if key in ds_meta.features:
-            delta_timestamps[key] = [i / ds_meta.fps for i in indices]
-    return delta_timestamps or None
+    if overrides:
+        delta_timestamps = dict(delta_timestamps or {})
+        for key, indices in overrides.items():
+            if key in ds_meta.features:
+                delta_timestamps[key] = [i / ds_meta.fps for i in indices]
+        delta_timestamps = delta_timestamps or None
+    if delta_timestamps and wants_fast_reads(cfg):
+        return FastReadWindows(delta_timestamps)
+    return delta_timestamps
 
 
-def check_lerobot_compatibility() -> None:
-    """Raise RuntimeError if LeRobot's data factory no longer looks like 0.6.1's."""
-    params = list(inspect.signature(_ORIGINAL).parameters)
-    if params[:2] != ["cfg", "ds_meta"]:
-        raise RuntimeError(
-            f"lerobot.datasets.factory.resolve_delta_timestamps changed signature to {params}; "
-            "lerobot_ximitator.data.windows must be updated for this LeRobot version"
-        )
-    if not hasattr(lerobot_dataset_module, "DatasetReader") or "DatasetReader(" not in inspect.getsource(
-        lerobot_dataset_module.LeRobotDataset
-    ):
-        raise RuntimeError(
-            "lerobot.datasets.lerobot_dataset.LeRobotDataset no longer builds a DatasetReader by that name; "
-            "update lerobot_ximitator.data.windows (fast column reads) for this LeRobot version"
-        )
-    query_params = list(inspect.signature(DatasetReader._query_hf_dataset).parameters)
-    if query_params != ["self", "query_indices"]:
-        raise RuntimeError(
-            f"DatasetReader._query_hf_dataset changed signature to {query_params}; update data/windows.py"
-        )
-    source = inspect.getsource(lerobot_dataset_factory.make_dataset)
-    if "resolve_delta_timestamps(" not in source:
-        raise RuntimeError(
-            "lerobot.datasets.factory.make_dataset no longer calls resolve_delta_timestamps; the per-key windows "
-            "of lerobot_ximitator.data.windows would be silently ignored. Update the adapter for this LeRobot version."
-        )
+def make_lerobot_dataset(*args: Any, **kwargs: Any) -> LeRobotDataset:
+    """LeRobot's ``LeRobotDataset(*args, **kwargs)``, with the cached reader if its windows ask for it.
+
+    Installed under the name ``LeRobotDataset`` in ``lerobot.datasets.factory`` only. The object
+    returned is always a plain ``LeRobotDataset``; for windows that are not :class:`FastReadWindows`
+    (every non-ximitator config) it is exactly what LeRobot builds.
+    """
+    dataset = _ORIGINAL_DATASET(*args, **kwargs)
+    if isinstance(dataset.delta_timestamps, FastReadWindows) and fast_reads_enabled():
+        accelerate(dataset)
+    return dataset
+
+
+make_lerobot_dataset.__wrapped__ = _ORIGINAL_DATASET  # type: ignore[attr-defined]
+
+
+def accelerate(dataset: Any) -> None:
+    """Switch a loaded LeRobotDataset (or each one of a MultiLeRobotDataset) to the cached reader.
+
+    What :func:`make_lerobot_dataset` does for X- configs; call it yourself to opt a dataset you built
+    directly in (e.g. a benchmark). Readers that are not exactly LeRobot's ``DatasetReader`` are left
+    alone.
+    """
+    for ds in getattr(dataset, "_datasets", [dataset]):
+        reader = getattr(ds, "reader", None)
+        if type(reader) is DatasetReader:
+            # The instance keeps all its state (hf_dataset, index mapping, delta indices, transforms);
+            # only _query_hf_dataset changes, and the cache is built lazily on the first read.
+            reader.__class__ = ColumnCachedDatasetReader
 
 
 # --------------------------------------------------------------------------------------------
 # Fast windowed reads of numeric columns
 # --------------------------------------------------------------------------------------------
 # LeRobot 0.6.1 reads every windowed frame through the HF dataset's python transform (arrow ->
-# python lists -> torch.tensor): ~10 ms per (512, 3) point cloud on these CPUs, so a 64-sample
-# batch of X-DP3 windows costs seconds and data loading, not the model, bounds training. The
-# reader below serves the windowed numeric (non-video) columns from one torch tensor per column,
-# loaded once per process with HF datasets' zero-copy torch formatting. Same values, same
-# padding logic (LeRobot computes the indices and the *_is_pad flags; only the read changes).
+# python lists -> torch.tensor), and `hf_dataset[key][indices]` formats the WHOLE rows of those
+# frames before keeping one column: ~10 ms per (512, 3) point cloud window on these CPUs, so a
+# 64-sample batch of X-DP3 windows costs seconds and data loading, not the model, bounds training.
+# The reader below serves the windowed numeric (non-image, non-video) columns from one torch tensor
+# per column, built once per process with HF datasets' torch formatting. LeRobot still computes the
+# query indices and the *_is_pad flags; only the read of the values changes, and each column is
+# checked against LeRobot's own conversion (dtype, shape, values of sample rows) before it is used.
 
 
-MAX_CACHED_COLUMN_BYTES = 4 * 1024**3
-"""Columns larger than this stay on LeRobot's own read path."""
+def max_cached_bytes() -> int:
+    """The byte budget of one reader: ``$LEROBOT_XIMITATOR_FAST_READS_MAX_BYTES`` or :data:`MAX_CACHED_BYTES`."""
+    value = os.environ.get(MAX_BYTES_ENV)
+    return int(value) if value else MAX_CACHED_BYTES
+
+
+_HELD_ITEMSIZE = {"b": 1, "i": 8, "u": 8, "f": 4}
+"""Bytes per value of the tensor LeRobot's conversion yields, by numpy dtype kind: torch.tensor of
+python bools / ints / floats gives bool / int64 / float32, whatever the stored width."""
+
+
+def bytes_per_value(dtype: str) -> int | None:
+    """Bytes one value of a LeRobot feature of this dtype costs in the cache, None if not a numeric dtype.
+
+    The larger of the stored width (the arrow/feature dtype: 8 for float64 and int64) and the width of
+    the tensor kept (4 for any float, 8 for any int, 1 for bool): building the column materialises the
+    stored values, and an int32 column is kept as int64.
+    """
+    try:
+        np_dtype = np.dtype(dtype)
+    except TypeError:
+        return None
+    held = _HELD_ITEMSIZE.get(np_dtype.kind)
+    return None if held is None else max(np_dtype.itemsize, held)
+
+
+@dataclass
+class _ColumnCache:
+    """The tensors cached for one ``hf_dataset`` object (the cache is void once it is replaced)."""
+
+    source: datasets.Dataset
+    columns: dict[str, torch.Tensor | None] = field(default_factory=dict)
+    """key -> (num_rows, *feature_shape) tensor in hf_dataset row order, or None: LeRobot's path."""
+    charged_bytes: int = 0
+
+
+def _identical(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Same dtype, shape and values; NaNs in the same places count as equal."""
+    if a.dtype != b.dtype or a.shape != b.shape:
+        return False
+    if a.is_floating_point():
+        nan_a, nan_b = torch.isnan(a), torch.isnan(b)
+        return torch.equal(nan_a, nan_b) and torch.equal(a[~nan_a], b[~nan_b])
+    return torch.equal(a, b)
 
 
 class ColumnCachedDatasetReader(DatasetReader):
-    """A ``DatasetReader`` whose windowed reads of numeric columns come from in-memory tensors."""
+    """A ``DatasetReader`` whose windowed reads of numeric columns come from in-memory tensors.
 
-    _column_cache: dict
+    Never constructed directly: :func:`accelerate` switches the class of a reader LeRobot built.
+    The cache is keyed on the identity of ``self.hf_dataset``: when LeRobot (``load_and_activate``,
+    ``try_load``) or anyone else assigns a new HF dataset, the next read rebuilds it.
+    """
 
-    def _cached_column(self, key: str):
-        cache = self.__dict__.setdefault("_column_cache", {})
-        if key not in cache:
-            feature = self._meta.features.get(key, {})
-            shape = tuple(feature.get("shape", ()))
-            numel = 1
-            for d in shape:
-                numel *= d
-            if (
-                feature.get("dtype") in ("image", "video", "string")
-                or numel * 4 * len(self.hf_dataset) > MAX_CACHED_COLUMN_BYTES
-            ):
-                cache[key] = None
-            else:
-                column = self.hf_dataset.with_format("torch", columns=[key])[:][key]
-                cache[key] = column if isinstance(column, torch.Tensor) else None
-        return cache[key]
+    def _current_cache(self) -> _ColumnCache:
+        cache: _ColumnCache | None = self.__dict__.get("_column_cache")
+        if cache is None or cache.source is not self.hf_dataset:
+            # Holding a reference to the source (not its id) means a new object can never be taken
+            # for the old one, even if the old one was garbage collected.
+            cache = _ColumnCache(source=self.hf_dataset)
+            self.__dict__["_column_cache"] = cache
+        return cache
+
+    @property
+    def cached_columns(self) -> tuple[str, ...]:
+        """Keys served from the cache for the current ``hf_dataset`` (built so far)."""
+        cache: _ColumnCache | None = self.__dict__.get("_column_cache")
+        if cache is None or cache.source is not self.hf_dataset:
+            return ()
+        return tuple(key for key, column in cache.columns.items() if column is not None)
+
+    def _lerobot_rows(self, key: str, rows: list[int]) -> torch.Tensor:
+        """LeRobot's own read of ``key`` at hf_dataset rows ``rows``: (len(rows), *feature_shape)."""
+        absolute = [int(i) for i in self.hf_dataset[rows]["index"]]
+        return DatasetReader._query_hf_dataset(self, {key: absolute})[key]
+
+    def _build_column(self, key: str, cache: _ColumnCache) -> torch.Tensor | None:
+        """The whole column as one tensor, or None if it must stay on LeRobot's path."""
+        feature = self._meta.features.get(key)
+        if (
+            feature is None
+            or key in self._meta.video_keys
+            or feature.get("dtype") in ("image", "video", "string")
+        ):
+            return None
+        per_value = bytes_per_value(feature["dtype"])
+        num_rows = len(cache.source)
+        if per_value is None or num_rows == 0:
+            return None
+        sample_rows = sorted({0, num_rows // 2, num_rows - 1})
+        try:
+            reference = self._lerobot_rows(key, sample_rows)
+        except (KeyError, TypeError, IndexError, ValueError, RuntimeError):
+            return None
+        nbytes = reference[0].numel() * num_rows * per_value
+        budget = max_cached_bytes()
+        if cache.charged_bytes + nbytes > budget:
+            logger.warning(
+                "fast column reads: '%s' needs %.1f MiB, over what is left of the %.1f MiB budget; "
+                "it stays on LeRobot's reader (set %s to raise the budget)",
+                key,
+                nbytes / 2**20,
+                (budget - cache.charged_bytes) / 2**20,
+                MAX_BYTES_ENV,
+            )
+            return None
+        column = cache.source.with_format("torch", columns=[key])[:][key]
+        if not isinstance(column, torch.Tensor) or tuple(column.shape[1:]) != tuple(reference.shape[1:]):
+            return None
+        column = column.to(reference.dtype)
+        if not _identical(column[sample_rows], reference):
+            logger.warning(
+                "fast column reads: '%s' differs from LeRobot's read; it stays on LeRobot's reader", key
+            )
+            return None
+        cache.charged_bytes += nbytes
+        return column
 
     def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
+        """LeRobot's contract: key -> (len(q_idx), *feature_shape) tensor for each non-video key.
+
+        ``query_indices`` holds absolute frame indices (already clamped to the episode by LeRobot).
+        """
+        cache = self._current_cache()
         result: dict = {}
         slow: dict[str, list[int]] = {}
         for key, q_idx in query_indices.items():
             if key in self._meta.video_keys:
                 continue
-            column = self._cached_column(key)
+            if key not in cache.columns:
+                cache.columns[key] = self._build_column(key, cache)
+            column = cache.columns[key]
             if column is None:
                 slow[key] = q_idx
                 continue
@@ -125,33 +309,86 @@ class ColumnCachedDatasetReader(DatasetReader):
                 if self._absolute_to_relative_idx is None
                 else [self._absolute_to_relative_idx[i] for i in q_idx]
             )
-            result[key] = column[torch.as_tensor(rel, dtype=torch.long)]
+            # index_select, not column[idx]: advanced indexing goes through torch's intra-op thread
+            # pool, which costs 2-6 ms per call on a busy 2-core machine (measured on a (1000, 512, 3)
+            # column); index_select of a few rows stays on this thread (~10 us).
+            result[key] = column.index_select(0, torch.as_tensor(rel, dtype=torch.long))
         if slow:
             result.update(super()._query_hf_dataset(slow))
         return result
 
+    def __getstate__(self) -> dict:
+        # DataLoader workers started with spawn/forkserver (lerobot-train's default) get a pickled
+        # copy of the dataset; shipping the cache would copy every column into shared memory. Each
+        # worker rebuilds it on its first reads instead (once, with persistent workers).
+        state = self.__dict__.copy()
+        state.pop("_column_cache", None)
+        return state
 
-def accelerate(dataset) -> None:
-    """Switch an already loaded LeRobotDataset (or each of a MultiLeRobotDataset) to the cached reader."""
-    for ds in getattr(dataset, "_datasets", [dataset]):
-        reader = getattr(ds, "reader", None)
-        if type(reader) is DatasetReader:
-            reader.__class__ = ColumnCachedDatasetReader
+
+# --------------------------------------------------------------------------------------------
+# Installation and compatibility
+# --------------------------------------------------------------------------------------------
+
+
+def check_lerobot_compatibility() -> None:
+    """Raise RuntimeError if what this module relies on in LeRobot no longer looks like 0.6.1's."""
+
+    def fail(what: str) -> None:
+        raise RuntimeError(f"{what}; lerobot_ximitator.data.windows must be updated for this LeRobot version")
+
+    params = list(inspect.signature(_ORIGINAL_RESOLVE).parameters)
+    if params[:2] != ["cfg", "ds_meta"]:
+        fail(f"lerobot.datasets.factory.resolve_delta_timestamps changed signature to {params}")
+    if _ORIGINAL_DATASET is not LeRobotDataset:
+        fail("lerobot.datasets.factory.LeRobotDataset is not lerobot.datasets.lerobot_dataset.LeRobotDataset")
+    for name in ("make_dataset", "make_train_eval_datasets"):
+        source = inspect.getsource(getattr(lerobot_dataset_factory, name))
+        if "resolve_delta_timestamps(" not in source:
+            fail(
+                f"lerobot.datasets.factory.{name} no longer calls resolve_delta_timestamps (the per-key windows "
+                "and the fast-read mark would be silently ignored)"
+            )
+        if "LeRobotDataset(" not in source or "delta_timestamps=delta_timestamps" not in source:
+            fail(
+                f"lerobot.datasets.factory.{name} no longer builds LeRobotDataset(delta_timestamps=...) by that name"
+            )
+    init_source = inspect.getsource(LeRobotDataset.__init__)
+    if (
+        "self.delta_timestamps = delta_timestamps" not in init_source
+        or "self.reader = DatasetReader(" not in init_source
+    ):
+        fail(
+            "LeRobotDataset.__init__ no longer keeps delta_timestamps or builds self.reader = DatasetReader(...)"
+        )
+    query_params = list(inspect.signature(DatasetReader._query_hf_dataset).parameters)
+    if query_params != ["self", "query_indices"]:
+        fail(f"DatasetReader._query_hf_dataset changed signature to {query_params}")
+    if "self._query_hf_dataset(" not in inspect.getsource(DatasetReader.get_item):
+        fail("DatasetReader.get_item no longer reads windows through _query_hf_dataset")
+    reader_source = inspect.getsource(DatasetReader)
+    for attribute in ("self.hf_dataset", "self._absolute_to_relative_idx", "self._meta"):
+        if attribute not in reader_source:
+            fail(f"DatasetReader no longer has {attribute}")
 
 
 @functools.cache
 def install() -> None:
-    """Install both adaptations (idempotent). Called when lerobot_ximitator is imported.
+    """Install both factory hooks (idempotent). Called when lerobot_ximitator is imported.
 
-    Set ``LEROBOT_XIMITATOR_FAST_READS=0`` to keep LeRobot's own reader.
+    Only names inside ``lerobot.datasets.factory`` change. Set ``LEROBOT_XIMITATOR_FAST_READS=0`` to
+    keep LeRobot's own reader for every dataset.
     """
-    wrapped = functools.wraps(_ORIGINAL)(resolve_delta_timestamps)
-    setattr(wrapped, _MARK, True)
-    lerobot_dataset_factory.resolve_delta_timestamps = wrapped
-    if os.environ.get("LEROBOT_XIMITATOR_FAST_READS", "1") != "0":
-        # LeRobotDataset builds its reader from this module-global name.
-        lerobot_dataset_module.DatasetReader = ColumnCachedDatasetReader
+    resolve = functools.wraps(_ORIGINAL_RESOLVE)(resolve_delta_timestamps)
+    setattr(resolve, _MARK, True)
+    lerobot_dataset_factory.resolve_delta_timestamps = resolve
+    setattr(make_lerobot_dataset, _MARK, True)
+    lerobot_dataset_factory.LeRobotDataset = make_lerobot_dataset
 
 
 def is_installed() -> bool:
-    return getattr(lerobot_dataset_factory.resolve_delta_timestamps, _MARK, False)
+    """True when both factory hooks are in place."""
+    return all(
+        getattr(getattr(lerobot_dataset_factory, name), _MARK, False)
+        for name in ("resolve_delta_timestamps", "LeRobotDataset")
+    )

@@ -61,3 +61,37 @@ def test_lerobot_train_x_dp3_then_select_action(tmp_path):
     for _ in range(3):
         action = post(policy.select_action(pre(dict(obs))))
         assert action.shape == (1, 4) and torch.isfinite(action).all()
+
+
+@pytest.mark.slow
+def test_fine_tuning_with_policy_path_uses_the_new_datasets_adapted_stats(tmp_path):
+    """lerobot-train --policy.path=<checkpoint> on a second dataset: LeRobot overrides the normaliser's
+    stats with the new dataset's; they must go through the same pose / point-cloud adaptation."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_ximitator.processing import adapt_stats, find_normalizer
+
+    first, second = tmp_path / "ds_a", tmp_path / "ds_b"
+    make_tiny_dataset(first, num_episodes=2, episode_length=20, seed=0)
+    make_tiny_dataset(second, num_episodes=2, episode_length=20, seed=5)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    extra = ["--policy.interaction.n_cond_steps=4"]
+    proc = subprocess.run(tiny_train_args(first, tmp_path / "a", "x_dp3", steps=3) + extra, env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    ckpt_a = tmp_path / "a" / "checkpoints" / "last" / "pretrained_model"
+    args = tiny_train_args(second, tmp_path / "b", "x_dp3", steps=3)
+    args[1] = f"--policy.path={ckpt_a}"  # instead of --policy.type: fine-tune the checkpoint
+    args = [a for a in args if not a.startswith("--policy.action_head")]  # the architecture comes from the checkpoint
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+
+    ckpt_b = tmp_path / "b" / "checkpoints" / "last" / "pretrained_model"
+    policy = XDP3Policy.from_pretrained(ckpt_b)
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(ckpt_b))
+    got = find_normalizer(pre)._tensor_stats["observation.object_pose"]
+    want = adapt_stats(LeRobotDataset("local/tiny", root=second).meta.stats)["observation.object_pose"]
+    old = adapt_stats(LeRobotDataset("local/tiny", root=first).meta.stats)["observation.object_pose"]
+    assert torch.allclose(got["min"], want["min"]) and torch.allclose(got["max"], want["max"])
+    assert not torch.allclose(got["min"][:3], old["min"][:3])  # really the second dataset's
+    assert got["min"][3:].tolist() == [-1.0] * 6 and got["max"][3:].tolist() == [1.0] * 6

@@ -5,8 +5,10 @@
 #   3. train x_dp3 (lerobot-train --policy.type=x_dp3),
 #   4. evaluate it (lerobot-eval --env.type=x_metaworld), with eval videos,
 #   5. pose diagnostics: per-step pose error curves vs the simulator's ground truth.
-# Knobs (environment variables): POLICY (x_dp3 or dp3), TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, OUT.
-# The defaults are sized for 2 CPU cores (see README, "Main job", for the time and result).
+# Knobs (environment variables): POLICY (x_dp3 or dp3), TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, OUT,
+# OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or dp3_exact; see
+# docs/metaworld.md). The defaults are sized for 2 CPU cores (see README, "Main job", for the time and result);
+# the measured results use OBS_PRESET=default.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,6 +18,7 @@ EPISODES=${EPISODES:-10}
 STEPS=${STEPS:-3000}
 BATCH=${BATCH:-32}
 EVAL_EPISODES=${EVAL_EPISODES:-10}
+OBS_PRESET=${OBS_PRESET:-default}
 OUT=${OUT:-outputs/main_job/${TASK}_${POLICY}}
 
 bash scripts/setup.sh
@@ -24,9 +27,9 @@ BIN=.venv/bin
 start=$(date +%s)
 mkdir -p "$OUT"
 
-echo "== 1/4 recording $EPISODES demos of $TASK"
+echo "== 1/4 recording $EPISODES demos of $TASK (observation preset $OBS_PRESET)"
 # DP3 uses no camera image: record without one (faster to record and to load); eval still renders videos.
-$BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0 \
+$BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0 --obs.preset="$OBS_PRESET" \
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
   --dataset.image_mode=none --overwrite=true
 
@@ -42,14 +45,15 @@ CKPT="$OUT/train/checkpoints/last/pretrained_model"
 echo "== 3/4 evaluating with lerobot-eval ($EVAL_EPISODES episodes)"
 rm -rf "$OUT/eval"
 $BIN/lerobot-eval --policy.path="$CKPT" --policy.device=cpu \
-  --env.type=x_metaworld --env.task="$TASK" \
+  --env.type=x_metaworld --env.task="$TASK" --env.obs.preset="$OBS_PRESET" \
   --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=5 --output_dir="$OUT/eval"
 
 rm -rf "$OUT/pose"
 if [ "$POLICY" != "dp3" ]; then
   echo "== 4/4 pose diagnostics (2 episodes)"
   $BIN/lerobot-ximitator-pose-eval --policy.path="$CKPT" --policy.device=cpu \
-    --env.type=x_metaworld --env.task="$TASK" --eval.n_episodes=2 --eval.batch_size=2 --output_dir="$OUT/pose"
+    --env.type=x_metaworld --env.task="$TASK" --env.obs.preset="$OBS_PRESET" \
+    --eval.n_episodes=2 --eval.batch_size=2 --output_dir="$OUT/pose"
 fi
 
 end=$(date +%s)

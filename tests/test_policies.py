@@ -303,9 +303,13 @@ def test_observation_settings_are_read_from_the_training_dataset(tmp_path):
     (tmp_path / "meta").mkdir()
     (tmp_path / OBSERVATION_SIDECAR).write_text(json.dumps({"obs": SETTINGS, "seed": 0}))
     policy = make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))
-    assert policy.config.observation_settings == SETTINGS
+    # stored resolved: fields an older recorder did not write get the values it used (the default preset)
+    from lerobot_ximitator.envs.observation_config import ObservationConfig
+
+    full = ObservationConfig(**SETTINGS).to_dict()
+    assert policy.config.observation_settings == full and full["crop_max"] == [0.55, 1.05, 0.6]
     policy.save_pretrained(tmp_path / "ckpt")
-    assert type(policy).from_pretrained(tmp_path / "ckpt").config.observation_settings == SETTINGS
+    assert type(policy).from_pretrained(tmp_path / "ckpt").config.observation_settings == full
     (tmp_path / OBSERVATION_SIDECAR).write_text("{not json")
     with pytest.raises(ValueError, match="not a valid observation-settings file"):
         make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))

@@ -215,3 +215,49 @@ def test_async_vector_env(tmp_path: Path):
         assert vec.metadata["render_fps"] == XMETAWORLD_FPS
     finally:
         vec.close()
+
+
+def test_cli_presets_and_overrides():
+    """``--env.obs.preset`` resolves like the recorder's ``--obs.preset``: equal settings, equal dicts."""
+    from lerobot_ximitator.data.recorder import RecordConfig
+
+    env_cfg = _parse("--env.type=x_metaworld", "--env.task=reach-v3", "--env.obs.preset=dp3")
+    o = env_cfg.obs
+    assert o.camera_pos == [0.6, 0.295, 0.8] and (o.znear, o.zfar) == (0.1, 1.5)
+    assert o.state == "hand_fingers" and o.crop_frame == "camera" and o.goal_points == 16
+    assert env_to_policy_features(env_cfg)["observation.state"].shape == (9,)
+    rec_cfg = draccus.parse(RecordConfig, args=["--task=reach-v3", "--obs.preset=dp3"])
+    assert rec_cfg.obs.to_dict() == o.to_dict()
+    assert o.to_dict() != _parse("--env.type=x_metaworld", "--env.task=reach-v3").obs.to_dict()
+
+    # A single-field override on top of a preset keeps the rest of the preset, in both tools.
+    env_cfg = _parse(
+        "--env.type=x_metaworld", "--env.task=reach-v3", "--env.obs.preset=dp3", "--env.obs.num_points=256"
+    )
+    rec_cfg = draccus.parse(RecordConfig, args=["--obs.preset=dp3", "--obs.num_points=256"])
+    assert env_cfg.obs.num_points == 256 and env_cfg.obs.camera_pos == [0.6, 0.295, 0.8]
+    assert env_to_policy_features(env_cfg)["observation.point_cloud"].shape == (256, 3)
+    assert rec_cfg.obs.to_dict() == env_cfg.obs.to_dict()
+    # Keep the model's own camera placement.
+    assert _parse("--env.type=x_metaworld", "--env.obs.camera_pos=[]").obs.camera_pos == []
+
+    # draccus wraps the config's ValueError; the reason is its cause (lerobot-eval prints both).
+    with pytest.raises(Exception) as exc:
+        _parse("--env.type=x_metaworld", "--env.task=reach-v3", "--env.obs.preset=dp2")
+    assert isinstance(exc.value.__cause__, ValueError)
+    assert "Unknown observation preset 'dp2'" in str(exc.value.__cause__)
+
+
+def test_dp3_preset_env_episode():
+    """The eval env with the dp3 preset: spaces, state and a goal-marker share of the cloud."""
+    env = XMetaWorldEnv("reach-v3", obs=ObservationConfig(preset="dp3"), episode_length=5)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    np.testing.assert_allclose(obs["agent_pos"][:3], env.mw_env.get_endeff_pos(), atol=1e-6)
+    goal = env.mw_env._target_pos
+    near_goal = np.linalg.norm(obs["point_cloud"] - goal, axis=1) <= 0.02 + 0.005
+    assert near_goal.sum() >= 5  # plain FPS: 1-5
+    for _ in range(5):
+        obs, _, _, truncated, info = env.step(np.zeros(4, dtype=np.float32))
+    assert truncated and obs["point_cloud"].shape == (512, 3)
+    env.close()

@@ -42,11 +42,27 @@ def read_dataset_observation_settings(root: str | Path | None) -> dict[str, Any]
         settings = json.loads(path.read_text()).get("obs")
     except (json.JSONDecodeError, AttributeError) as e:
         raise ValueError(f"{path} is not a valid observation-settings file ({e}); re-record the dataset") from e
-    return dict(settings) if isinstance(settings, dict) else None
+    return resolved(settings) if isinstance(settings, dict) else None
+
+
+def resolved(settings: dict[str, Any]) -> dict[str, Any]:
+    """Settings with every field present: keys an older recorder did not write get the values it used.
+
+    Goes through :meth:`ObservationConfig.from_dict` (missing keys take the ``default`` preset's values,
+    which is what recordings made before a field existed used). Settings it does not understand are
+    compared as they are.
+    """
+    from lerobot_ximitator.envs.observation_config import ObservationConfig
+
+    try:
+        return ObservationConfig.from_dict(dict(settings)).to_dict()
+    except (TypeError, ValueError):
+        return dict(settings)
 
 
 def settings_differences(trained: dict[str, Any], env: dict[str, Any]) -> list[str]:
-    """Human-readable differences ``"name: trained X, env Y"``, for every key of either dict."""
+    """Human-readable differences ``"name: trained X, env Y"``, for every field of either (resolved) dict."""
+    trained, env = resolved(trained), resolved(env)
     out = []
     for key in sorted(set(trained) | set(env)):
         a, b = trained.get(key, "<absent>"), env.get(key, "<absent>")

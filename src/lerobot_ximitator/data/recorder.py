@@ -5,7 +5,7 @@ Every frame goes through the same env and observation builder as ``--env.type=x_
 the same point clouds, images and states at evaluation time. Features:
 
 * ``observation.point_cloud``  float32 (P, 3) xyz or (P, 6) xyz+rgb, world frame
-* ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp+fingers or 4-d hand+gripper)
+* ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp_fingers / hand_fingers, 4-d hand_gripper)
 * ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``)
 * ``observation.object_pose``  float32 (9n,) ground-truth target poses, names from ``pose_feature_names``
 * ``action``                   float32 (4,)  the (clipped) command sent at this frame
@@ -13,16 +13,23 @@ the same point clouds, images and states at evaluation time. Features:
 
 ``observation.*[t]`` is the state before ``action[t]`` is applied. Only successful episodes are kept
 (MetaWorld ``info["success"]`` at any step); an episode stops ``--steps_after_success`` steps after its
-first success or at the step cap. Episode ``k`` of a task is reset with seed ``--seed + k``
-(attempts that fail consume their seed), so a recording is a function of its arguments.
+first success or at the step cap. Attempt ``k`` of a task is reset with seed ``--seed + k`` (attempts
+that fail consume their seed), so a recording is a function of its arguments; the sidecar
+``meta/x_metaworld.json`` lists, per kept ``episode_index``, its task and reset seed (``"episodes"``).
 
-The dataset is written to a temporary sibling of ``--dataset.root`` and renamed into place only after
-``finalize()``; an exception or Ctrl-C leaves nothing at the root and removes the temporary folder.
+The dataset is written to a temporary sibling ``.<name>.recording-<pid>-<id>`` of ``--dataset.root`` and
+renamed into place only after ``finalize()``; an exception or Ctrl-C leaves nothing at the root and
+removes the temporary folder. With ``--overwrite=true`` the old dataset is first renamed aside to
+``.<name>.old-<pid>-<id>``; the install commits when the new one is renamed to the root. Ctrl-C between
+the two renames puts the old one back at once; a hard kill there (SIGKILL, power loss) leaves the old one
+aside, and the next recording into the same root puts it back first (:func:`recover_interrupted_install`,
+also callable by hand). Either the old or the new dataset ends up at the root, never neither.
 
 Example::
 
     lerobot-ximitator-record --task=assembly-v3 --num_episodes=10 --seed=0 \\
         --dataset.repo_id=local/mw_assembly --dataset.root=data/mw_assembly
+    lerobot-ximitator-record --task=reach-v3 --obs.preset=dp3 ...   # DP3's camera, crop and state
 """
 
 import os
@@ -31,6 +38,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import contextlib  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
 import uuid  # noqa: E402
@@ -91,7 +99,9 @@ class RecordConfig:
         max_attempts: attempts per task before giving up (default ``3 * num_episodes``).
         episode_length: step cap per attempt; None = the task's default (same as the eval env's).
         steps_after_success: frames still recorded after the first successful step.
-        obs: observation settings; evaluate with the same ``--env.obs.*``.
+        obs: observation settings (``--obs.preset=default|dp3|dp3_exact`` plus single-field overrides such
+            as ``--obs.num_points=1024``); evaluate with the same ``--env.obs.*``. The sidecar stores the
+            resolved values (``"obs"``) and the preset name (``"obs_preset"``).
         dataset: output settings.
         push_to_hub: upload after a successful local write.
         private: create the Hub repo private.
@@ -137,7 +147,7 @@ class RecordConfig:
 
 @dataclass
 class RecordSummary:
-    """What a recording produced."""
+    """What a recording produced (``recovered``: what :func:`recover_interrupted_install` did first)."""
 
     root: Path
     kept: dict[str, int]
@@ -145,6 +155,7 @@ class RecordSummary:
     frames: int
     wall_s: float
     pushed: bool = False
+    recovered: list[str] = field(default_factory=list)
 
     @property
     def frames_per_s(self) -> float:
@@ -258,23 +269,122 @@ def _check_root(root: Path, overwrite: bool) -> None:
         )
 
 
-def _install(tmp: Path, root: Path, overwrite: bool) -> None:
-    """Move the finished dataset ``tmp`` to ``root`` (replacing an empty or, if allowed, an old one)."""
+_TOKEN = re.compile(r"^(?P<pid>\d+)-(?P<hex>[0-9a-f]+)$")
+
+
+def _new_token() -> str:
+    """``<pid>-<random hex>``: names one recording's temporary and set-aside folders (paired by it)."""
+    return f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def _recording_dir(root: Path, token: str) -> Path:
+    return root.parent / f".{root.name}.recording-{token}"
+
+
+def _aside_dir(root: Path, token: str) -> Path:
+    return root.parent / f".{root.name}.old-{token}"
+
+
+def _siblings(root: Path, kind: str) -> dict[str, Path]:
+    """``{token: path}`` of the ``.<name>.<kind>-<token>`` folders next to ``root``."""
+    prefix = f".{root.name}.{kind}-"
+    if not root.parent.is_dir():
+        return {}
+    return {p.name[len(prefix) :]: p for p in sorted(root.parent.glob(prefix + "*"))}
+
+
+def _owner_alive(token: str) -> bool:
+    """True if the process that made ``token`` is another process that still runs (leave its folders)."""
+    m = _TOKEN.match(token)
+    if m is None:
+        return False
+    pid = int(m.group("pid"))
+    if pid == os.getpid():
+        return False  # ours, from an earlier call in this process that could not clean up
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # exists, owned by someone else
+    return True
+
+
+def _is_empty_or_absent(root: Path) -> bool:
+    return not root.exists() or (root.is_dir() and not any(root.iterdir()))
+
+
+def recover_interrupted_install(root: Path | str) -> list[str]:
+    """Undo what a recording killed during :func:`_install` left next to ``root``; returns what was done.
+
+    An install commits when the new dataset is renamed to ``root``. So, for each set-aside old dataset
+    ``.<name>.old-<token>`` whose owner process is gone: if ``root`` is absent (or an empty folder) the
+    install did not commit, and the old dataset is moved back to ``root``; if ``root`` is there, it did,
+    and the set-aside copy is deleted. Temporary ``.<name>.recording-<token>`` folders of dead processes
+    (unfinished or never installed) are deleted. Folders of processes that still run are left alone.
+    """
+    root = Path(root).expanduser().absolute()
+    done: list[str] = []
+    recordings = _siblings(root, "recording")
+    for token, old in _siblings(root, "old").items():
+        if _owner_alive(token):
+            continue
+        if _is_empty_or_absent(root):
+            if root.is_dir():
+                root.rmdir()
+            os.replace(old, root)
+            done.append(
+                f"restored the previous dataset {root} from {old.name}: a recording with --overwrite=true "
+                "was killed while replacing it, so its new dataset was never installed"
+            )
+        else:
+            shutil.rmtree(old, ignore_errors=True)
+            done.append(
+                f"removed {old.name}, the replaced copy of {root} that a killed recording left behind"
+            )
+    for token, tmp in recordings.items():
+        if _owner_alive(token) or not tmp.exists():
+            continue
+        shutil.rmtree(tmp, ignore_errors=True)
+        done.append(f"removed {tmp.name}, the unfinished recording of a killed process")
+    return done
+
+
+def _install(tmp: Path, root: Path, overwrite: bool, token: str) -> None:
+    """Move the finished dataset ``tmp`` to ``root`` (replacing an empty or, if allowed, an old one).
+
+    Replacing takes two renames (old -> ``.<name>.old-<token>``, ``tmp`` -> root). If anything, Ctrl-C
+    included, interrupts the second, the old one is renamed back before the exception propagates; a
+    hard kill between them is undone by the next :func:`recover_interrupted_install`.
+    """
     _check_root(root, overwrite)  # again: something may have appeared there while recording
     if root.is_dir() and not any(root.iterdir()):
         root.rmdir()
-    if root.exists():
-        old = root.parent / f".{root.name}.old-{uuid.uuid4().hex[:8]}"
-        os.replace(root, old)
+    if not root.exists():
         os.replace(tmp, root)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
+        return
+    old = _aside_dir(root, token)
+    os.replace(root, old)
+    try:
         os.replace(tmp, root)
+    except BaseException:
+        # Not committed: put the old dataset back (if this fails too, recovery does it next run).
+        os.replace(old, root)
+        raise
+    # Committed. A kill during the removal leaves a copy that recovery deletes later.
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def temp_dirs_for(root: Path) -> list[Path]:
-    """Temporary recording folders a recording into ``root`` would use (for cleanup checks)."""
-    return sorted(root.parent.glob(f".{root.name}.recording-*"))
+    """Temporary folders (unfinished recordings, set-aside old datasets) that recordings into ``root`` use."""
+    return sorted([*_siblings(root, "recording").values(), *_siblings(root, "old").values()])
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    """Write JSON so that ``path`` holds either nothing or the whole file (write aside, then rename)."""
+    part = path.with_name(path.name + ".part")
+    part.write_text(json.dumps(obj, indent=2))
+    os.replace(part, path)
 
 
 def _hub_offline() -> bool:
@@ -309,10 +419,12 @@ def push_dataset(repo_id: str, root: Path, private: bool = False) -> None:
 def record(cfg: RecordConfig) -> RecordSummary:
     """Record ``cfg.num_episodes`` successful expert episodes per task into ``--dataset.root``.
 
-    Raises FileExistsError before doing anything if the root is occupied (and not ``--overwrite``),
-    ValueError for unsupported tasks or mixed object counts, RuntimeError if no episode succeeded or
-    a requested push fails (the local dataset is then kept). Nothing is left at the root, and no
-    temporary folder remains, if recording fails or is interrupted.
+    First undoes what an earlier, killed recording into the same root left (:func:`recover_interrupted_install`,
+    printed and returned in ``RecordSummary.recovered``). Raises FileExistsError before recording if the
+    root is occupied (and not ``--overwrite``), ValueError for unsupported tasks or mixed object counts,
+    RuntimeError if no episode succeeded or a requested push fails (the local dataset is then kept). If
+    recording fails or is interrupted, the root keeps what it had (nothing, or the previous dataset) and no
+    temporary folder remains.
     """
     import metaworld.policies
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -329,10 +441,16 @@ def record(cfg: RecordConfig) -> RecordSummary:
         )
     n_objects = next(iter(counts.values()))
     root = _resolve_root(cfg)
+    recovered = recover_interrupted_install(root)
+    for message in recovered:
+        print(f"Recovered: {message}")
     _check_root(root, cfg.overwrite)
     root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = root.parent / f".{root.name}.recording-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    token = _new_token()
+    tmp = _recording_dir(root, token)
     with_image = cfg.dataset.image_mode != "none"
+    episodes: list[dict[str, Any]] = []
+    installed = False
 
     kept = dict.fromkeys(tasks, 0)
     rejected = dict.fromkeys(tasks, 0)
@@ -369,9 +487,8 @@ def record(cfg: RecordConfig) -> RecordSummary:
             for attempt in range(cfg.attempts_per_task):
                 if kept[task] >= cfg.num_episodes:
                     break
-                ok, frames = run_expert_episode(
-                    env, policy, cfg.seed + attempt, cfg.steps_after_success, with_image
-                )
+                seed = cfg.seed + attempt
+                ok, frames = run_expert_episode(env, policy, seed, cfg.steps_after_success, with_image)
                 if not ok:
                     rejected[task] += 1
                     bar.set_postfix(task=task, rejected=sum(rejected.values()))
@@ -379,6 +496,10 @@ def record(cfg: RecordConfig) -> RecordSummary:
                 for frame in frames:
                     ds.add_frame(frame)
                 ds.save_episode()
+                # episode_index counts the saved episodes of the whole dataset, in order.
+                episodes.append(
+                    {"episode_index": len(episodes), "task": task, "seed": seed, "frames": len(frames)}
+                )
                 kept[task] += 1
                 frames_total += len(frames)
                 bar.update(1)
@@ -403,31 +524,43 @@ def record(cfg: RecordConfig) -> RecordSummary:
             "fps": XMETAWORLD_FPS,
             "tasks": tasks,
             "targets": {t: [str(s) for s in TASK_TARGETS[t]] for t in tasks},
+            # Resolved values: a config compares equal to any other that gives the same observations.
             "obs": cfg.obs.to_dict(),
+            "obs_preset": cfg.obs.preset,
             "seed": cfg.seed,
             "steps_after_success": cfg.steps_after_success,
             "episode_length": {t: cfg.episode_length or default_episode_length(t) for t in tasks},
             "kept": kept,
             "rejected": rejected,
+            # Per episode_index: XMetaWorldEnv(task).reset(seed=seed) reproduces its first frame, and
+            # the task's scripted expert from there the whole episode.
+            "episodes": episodes,
         }
-        (tmp / SIDECAR).write_text(json.dumps(sidecar, indent=2))
+        _write_json_atomic(tmp / SIDECAR, sidecar)
         images = tmp / "images"
         if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
-        _install(tmp, root, cfg.overwrite)
+        _install(tmp, root, cfg.overwrite, token)
+        installed = True
     except BaseException as e:
         if env is not None:
             with contextlib.suppress(Exception):
                 env.close()
-        if ds is not None:
+        if ds is not None and not installed:
             # Finalize the half-written copy now, so its writer's __del__ cannot recreate files later.
             with contextlib.suppress(Exception):
                 ds.finalize()
-        shutil.rmtree(tmp, ignore_errors=True)
+        if not installed:
+            shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(e, KeyboardInterrupt):
-            print(f"\nInterrupted: nothing was written to {root}.")
+            if installed:
+                print(f"\nInterrupted after the new dataset was installed at {root}.")
+            else:
+                print(f"\nInterrupted: nothing was written to {root}; what was there before is unchanged.")
         raise
-    summary = RecordSummary(root, kept, rejected, frames_total, time.perf_counter() - t_start)
+    summary = RecordSummary(
+        root, kept, rejected, frames_total, time.perf_counter() - t_start, recovered=recovered
+    )
     if cfg.push_to_hub:
         push_dataset(cfg.dataset.repo_id, root, private=cfg.private)
         summary.pushed = True
@@ -448,6 +581,7 @@ def main() -> None:
     """Console entry point ``lerobot-ximitator-record`` (``--help`` lists every option)."""
     import sys
 
+    from draccus.utils import DraccusException
     from lerobot.configs import parser
 
     cli = parser.wrap()(_record_cli)
@@ -456,6 +590,11 @@ def main() -> None:
     except (FileExistsError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(1)
+    except DraccusException as e:
+        # draccus wraps our configs' ValueErrors ("Couldn't instantiate class ..."): show the reason.
+        cause = e.__cause__ if isinstance(e.__cause__, ValueError) else e
+        print(f"error: {cause}", file=sys.stderr)
+        sys.exit(2)
     except KeyboardInterrupt:
         sys.exit(130)
 

@@ -8,8 +8,10 @@ build the underlying MetaWorld env with :func:`make_metaworld_env`, seed it with
 
 * ``pixels``      uint8 (H, W, 3): RGB from ``config.camera_name``, upright;
 * ``point_cloud`` float32 (P, 3) or (P, 6): world-frame xyz (+ rgb in [0, 1]) from the depth image of the
-  same camera and the same render pass, cropped to ``config.crop_min/crop_max`` and reduced to P points
-  by farthest point sampling (padded by repetition if fewer survive the crop);
+  same camera and the same render pass, cropped to the box ``config.crop_min/crop_max`` (tested in the crop
+  frame, see :class:`~.observation_config.ObservationConfig`) and reduced to P points by farthest point
+  sampling (padded by repetition if fewer survive the crop), with up to ``config.goal_points`` of them
+  reserved for the visible pixels of the task's goal markers;
 * ``agent_pos``   float32 (D,): robot state, see :class:`~.observation_config.ObservationConfig.state`;
 * ``object_pose`` float32 (9n,): ground-truth poses ``[t(3), R[:,0], R[:,1]]`` of the task's target
   objects (:data:`~.tasks.TASK_TARGETS`) in the world frame. The recorder stores it; the eval env
@@ -112,15 +114,16 @@ def camera_focal_px(fovy_deg: float, height: int) -> float:
     return 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
 
 
-def pixel_rays(height: int, width: int, fovy_deg: float) -> np.ndarray:
+def pixel_rays(height: int, width: int, fovy_deg: float, offset_px: float = 0.0) -> np.ndarray:
     """Camera-frame points at unit depth for every pixel, row-major: (H*W, 3) float64.
 
     MuJoCo cameras look along -z with y up; image row v grows downwards, so
-    ``p_cam = [(u - cx) z / f, -(v - cy) z / f, -z]`` with ``cx = (W-1)/2, cy = (H-1)/2``.
+    ``p_cam = [(u - cx) z / f, -(v - cy) z / f, -z]`` with ``cx = (W-1)/2, cy = (H-1)/2`` (pixel centres).
+    ``offset_px`` moves the principal point by that many pixels on both axes (0.5: DP3's ``(W/2, H/2)``).
     """
     f = camera_focal_px(fovy_deg, height)
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    cx, cy = (width - 1) / 2.0 + offset_px, (height - 1) / 2.0 + offset_px
     rays = np.stack([(u - cx) / f, -(v - cy) / f, -np.ones_like(u)], axis=-1)
     return rays.reshape(-1, 3)
 
@@ -138,10 +141,35 @@ def depth_to_world_points(
     return p_cam @ np.asarray(cam_xmat, dtype=np.float64).reshape(3, 3).T + np.asarray(cam_xpos, np.float64)
 
 
-def crop_mask(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Boolean (N,) mask of the points (N, >=3) inside the box ``lo <= xyz <= hi``."""
+def crop_mask(
+    points: np.ndarray, lo: np.ndarray, hi: np.ndarray, rotation: np.ndarray | None = None
+) -> np.ndarray:
+    """Boolean (N,) mask of the points (N, >=3) inside the box ``lo <= q <= hi``, ``q = R xyz``.
+
+    ``rotation`` R (3, 3) turns the points into the crop frame first (an oriented box); None = identity.
+    """
     xyz = points[:, :3]
+    if rotation is not None:
+        xyz = xyz @ np.asarray(rotation, dtype=np.float64).T
     return np.all((xyz >= lo) & (xyz <= hi), axis=1)
+
+
+def sample_indices(xyz: np.ndarray, num_points: int, bucket_height: int = 5) -> np.ndarray:
+    """Indices (num_points,) int64 into the N points ``xyz`` (N, >=3) that :func:`sample_points` keeps.
+
+    N > P: farthest point sampling on xyz (``fpsample.bucket_fps_kdline_sampling``, start index 0).
+    N <= P: every index, repeated cyclically to fill P. N == 0: an empty array (the caller pads).
+    """
+    n = xyz.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if n <= num_points:
+        return np.resize(np.arange(n, dtype=np.int64), num_points)
+    pts = np.ascontiguousarray(xyz[:, :3], dtype=np.float32)
+    # fpsample needs 2**h <= N; small sets (e.g. the ~20 goal-marker points) get a shallower tree.
+    h = min(bucket_height, max(1, int(np.log2(n))))
+    idx = fpsample.bucket_fps_kdline_sampling(pts, num_points, h=h, start_idx=0)
+    return np.asarray(idx, dtype=np.int64)
 
 
 def sample_points(points: np.ndarray, num_points: int, bucket_height: int = 5) -> np.ndarray:
@@ -150,14 +178,58 @@ def sample_points(points: np.ndarray, num_points: int, bucket_height: int = 5) -
     N > P: farthest point sampling on xyz (``fpsample.bucket_fps_kdline_sampling``, start index 0).
     N <= P: all points, then repeated cyclically to fill P rows. N == 0: P rows of zeros.
     """
-    n = points.shape[0]
-    if n == 0:
+    if points.shape[0] == 0:
         return np.zeros((num_points, points.shape[1]), dtype=points.dtype)
-    if n <= num_points:
-        return points[np.resize(np.arange(n), num_points)]
-    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float32)
-    idx = fpsample.bucket_fps_kdline_sampling(xyz, num_points, h=bucket_height, start_idx=0)
-    return points[np.asarray(idx, dtype=np.int64)]
+    return points[sample_indices(points, num_points, bucket_height)]
+
+
+def sample_with_reserve(
+    xyz: np.ndarray, reserved: np.ndarray, num_points: int, num_reserved: int, bucket_height: int = 5
+) -> np.ndarray:
+    """Indices (num_points,) int64 into the N points ``xyz`` (N, >=3), keeping some of the ``reserved`` ones.
+
+    ``reserved`` is a boolean (N,) mask (e.g. the goal-marker pixels). With N <= P every point is kept
+    (repeated cyclically, as :func:`sample_indices`). Otherwise ``k = min(num_reserved, #reserved)``
+    reserved points (FPS among them if there are more) come last, after ``P - k`` points sampled by FPS
+    from the others; if the others are fewer than ``P - k``, more reserved points fill the gap. Plain FPS
+    of the whole cloud gives a 2 cm sphere 0-2 of 512 points, because FPS spreads the points evenly over
+    the ~1 m^2 of visible surface.
+    """
+    n = xyz.shape[0]
+    res_idx = np.flatnonzero(reserved)
+    if n <= num_points or num_reserved == 0 or res_idx.size == 0:
+        return sample_indices(xyz, num_points, bucket_height)
+    rest_idx = np.flatnonzero(~reserved)
+    k = max(min(num_reserved, res_idx.size), num_points - rest_idx.size)
+    chosen_res = res_idx[sample_indices(xyz[res_idx], k, bucket_height)] if k < res_idx.size else res_idx
+    chosen_rest = rest_idx[sample_indices(xyz[rest_idx], num_points - k, bucket_height)]
+    return np.concatenate([chosen_rest, chosen_res])
+
+
+def sphere_pixel_mask(
+    rays_world: np.ndarray,
+    depth: np.ndarray,
+    cam_pos: np.ndarray,
+    center: np.ndarray,
+    radius: float,
+    tol: float,
+) -> np.ndarray:
+    """Boolean (H*W,) mask of the pixels that show a sphere (a visible, unoccluded part of it).
+
+    ``rays_world`` (H*W, 3) are the pixel rays in the world frame at unit depth (``R_cam @ ray_cam``),
+    ``depth`` (H, W) the rendered metric depth. A pixel shows the sphere when its ray meets the sphere and
+    the rendered depth there equals the nearer intersection within ``tol`` (m): nearer means something
+    occludes it, farther that the ray misses the drawn (tessellated) sphere at its silhouette.
+    """
+    oc = np.asarray(center, np.float64) - np.asarray(cam_pos, np.float64)
+    a = np.einsum("ij,ij->i", rays_world, rays_world)
+    b = rays_world @ oc
+    c = float(oc @ oc) - radius * radius
+    disc = b * b - a * c
+    hit = disc >= 0.0
+    z_hit = np.full(a.shape, np.inf)
+    z_hit[hit] = (b[hit] - np.sqrt(disc[hit])) / a[hit]
+    return hit & (z_hit > 0.0) & (np.abs(depth.reshape(-1).astype(np.float64) - z_hit) <= tol)
 
 
 # --------------------------------------------------------------------------------------
@@ -197,6 +269,33 @@ def resolve_targets(model: Any, task: str) -> list[ResolvedTarget]:
     """The frames of ``task``'s target objects in ``model`` (raises if the table names a missing one)."""
     name = check_task(task)
     return [_resolve_target(model, spec, name) for spec in TASK_TARGETS[name]]
+
+
+_PARKED = 5.0
+"""MetaWorld parks a task's unused goal marker at (10, 10, 10): any coordinate this large means parked."""
+
+
+def goal_site_targets(env: Any) -> list[tuple[str, np.ndarray]]:
+    """``(site name, position (3,))`` of a MetaWorld env's goal markers, placed at the task's goal.
+
+    The sites are those of the env's ``_target_site_config``, the list MetaWorld moves at every step
+    (``goal`` for most tasks; ``goal_lock``/``goal_unlock``, ``goal_open``/``goal_close``, ``mug_goal``,
+    ``coffee_goal``, ``pegTop`` for a few; tasks without one, e.g. the button presses, give []). A marker
+    MetaWorld parks at (10, 10, 10) stays there; every other one is placed at the env's goal
+    ``_target_pos``, which is where MetaWorld puts it in 49 of the 50 tasks (pick-out-of-hole's list
+    puts its goal marker on the object's start instead). Read at every call: goals change per episode.
+    """
+    try:
+        config = env._target_site_config
+        goal = env._target_pos
+    except (AttributeError, AssertionError):  # not a MetaWorld env, or not reset yet (_target_pos None)
+        return []
+    out = []
+    for name, pos in config:
+        pos = np.asarray(pos, dtype=np.float64)[:3]
+        parked = bool(np.abs(pos).max() >= _PARKED)
+        out.append((str(name), pos if parked or goal is None else np.asarray(goal, np.float64)[:3]))
+    return out
 
 
 def read_object_pose(data: Any, targets: list[ResolvedTarget]) -> np.ndarray:
@@ -248,8 +347,11 @@ class ObservationBuilder:
             names = [self.model.camera(i).name for i in range(self.model.ncam)]
             raise ValueError(f"Camera {cfg.camera_name!r} not in the MuJoCo model; cameras: {names}")
         self.cam_id = int(cam_id)
-        if cfg.camera_pos is not None:
+        if cfg.camera_pos:  # [] keeps the model's placement
             self.model.cam_pos[self.cam_id] = np.asarray(cfg.camera_pos, dtype=np.float64)
+        # Clipping planes (units of the extent) must be set before the renderer builds its context.
+        self.model.vis.map.znear = cfg.znear
+        self.model.vis.map.zfar = cfg.zfar
         self.model.vis.quality.shadowsize = 0
         self.model.vis.quality.offsamples = 0
         self.model.vis.global_.offwidth = max(int(self.model.vis.global_.offwidth), w)
@@ -259,9 +361,17 @@ class ObservationBuilder:
         # nothing visible from the MetaWorld cameras; skybox stays (background of the RGB images).
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         _track(self)
-        self._rays = pixel_rays(h, w, float(self.model.cam_fovy[self.cam_id]))
+        fovy = float(self.model.cam_fovy[self.cam_id])
+        self._rays = pixel_rays(h, w, fovy)
+        # Rays of the crop test; the same array unless the principal point is moved (dp3).
+        self._crop_rays = (
+            pixel_rays(h, w, fovy, cfg.crop_pixel_offset) if cfg.crop_pixel_offset else self._rays
+        )
         self._lo = np.asarray(cfg.crop_min, dtype=np.float64)
         self._hi = np.asarray(cfg.crop_max, dtype=np.float64)
+        rot = np.asarray(cfg.crop_rotation, dtype=np.float64).reshape(3, 3)
+        # None = axis-aligned world box: the original code path, so the default preset is bit-identical.
+        self._crop_rot: np.ndarray | None = None if np.array_equal(rot, np.eye(3)) else rot
         self._flip = cfg.camera_name in _FLIPPED_CAMERAS
         self.targets = resolve_targets(self.model, self.task)
         self._site_right = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "rightEndEffector")
@@ -269,6 +379,7 @@ class ObservationBuilder:
         self._body_hand = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self._body_rclaw = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "rightclaw")
         self._body_lclaw = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "leftclaw")
+        self._site_ids: dict[str, int] = {}
         extent = float(self.model.stat.extent)
         self._znear = float(self.model.vis.map.znear) * extent
         self._zfar = float(self.model.vis.map.zfar) * extent
@@ -354,11 +465,12 @@ class ObservationBuilder:
     def agent_pos(self) -> np.ndarray:
         """Robot state (D,) float32, see ``ObservationConfig.state``."""
         d = self.data
-        if self.config.state == "tcp_fingers":
+        if self.config.state in ("tcp_fingers", "hand_fingers"):
             right = d.site_xpos[self._site_right]
             left = d.site_xpos[self._site_left]
-            tcp = (right + left) / 2.0
-            return np.concatenate([tcp, right, left]).astype(np.float32)
+            # tcp_fingers: MetaWorld's tcp_center (finger midpoint); hand_fingers: the hand body, as DP3.
+            first = (right + left) / 2.0 if self.config.state == "tcp_fingers" else d.xpos[self._body_hand]
+            return np.concatenate([first, right, left]).astype(np.float32)
         gap = np.linalg.norm(d.xpos[self._body_rclaw] - d.xpos[self._body_lclaw])
         opening = np.clip(gap / 0.1, 0.0, 1.0)
         return np.concatenate([d.xpos[self._body_hand], [opening]]).astype(np.float32)
@@ -373,18 +485,150 @@ class ObservationBuilder:
 
     # -- the observation ---------------------------------------------------------------
 
-    def points_from_rgbd(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Cropped, sampled point cloud (P, 3|6) float32 from a :meth:`render_rgbd` pair."""
+    def place_goal_markers(self) -> None:
+        """With ``goal_markers_at_target``, draw the goal markers at the goal (:func:`goal_site_targets`).
+
+        ``mj_forward`` recomputes every site from the model, which puts the goal marker of some tasks
+        away from the goal (sweep's at the world origin, assembly's pegTop off the table) and shows the
+        unused second marker of door-lock/unlock and faucet-close. MetaWorld itself writes its goal sites' positions into
+        ``data.site_xpos`` after each step, so its renders (and DP3's) show them there; this does the
+        same. Rendering only: the next ``mj_step`` recomputes ``site_xpos`` anyway.
+        """
+        if not self.config.goal_markers_at_target:
+            return
+        for name, pos in goal_site_targets(self.env):
+            sid = self._site_id(name)
+            if sid >= 0:
+                self.data.site_xpos[sid] = pos
+
+    def _site_id(self, name: str) -> int:
+        sid = self._site_ids.get(name)
+        if sid is None:
+            sid = self._site_ids[name] = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name))
+        return sid
+
+    def goal_site_ids(self) -> list[int]:
+        """Site ids of the task's goal markers (see :func:`goal_site_targets`), in MetaWorld's order."""
+        ids = [self._site_id(name) for name, _ in goal_site_targets(self.env)]
+        return [i for i in ids if i >= 0]
+
+    def goal_pixel_mask(self, depth: np.ndarray) -> np.ndarray:
+        """Boolean (H*W,) mask of the pixels that show one of the task's goal markers.
+
+        Goal markers are spheres (every MetaWorld v3 goal site; others are skipped), so visibility is a
+        ray-sphere test against the rendered depth: no extra render pass. Agrees with MuJoCo's
+        segmentation rendering up to silhouette pixels (``tests/test_observation.py``).
+        """
+        h, w = self.config.image_height, self.config.image_width
+        mask = np.zeros((h, w), dtype=bool)
+        sites = self.goal_site_ids()
+        if not sites:
+            return mask.reshape(-1)
+        cam_pos = np.asarray(self.data.cam_xpos[self.cam_id], np.float64)
+        cam_rot = np.asarray(self.data.cam_xmat[self.cam_id], np.float64).reshape(3, 3)
+        rays = self._rays.reshape(h, w, 3)
+        f = camera_focal_px(float(self.model.cam_fovy[self.cam_id]), h)
+        for sid in sites:
+            if int(self.model.site_type[sid]) != int(mujoco.mjtGeom.mjGEOM_SPHERE):
+                continue
+            radius = float(self.model.site_size[sid][0])
+            center = np.asarray(self.data.site_xpos[sid], np.float64)
+            # Only the pixels around the sphere's projection can show it (~0.02 ms instead of ~0.3 ms).
+            c_cam = cam_rot.T @ (center - cam_pos)
+            z = -c_cam[2]
+            if z <= radius:
+                continue  # behind the camera, or the camera inside it
+            u = (w - 1) / 2.0 + f * c_cam[0] / z
+            v = (h - 1) / 2.0 - f * c_cam[1] / z
+            half = f * radius / (z - radius) + 2.0
+            u0, u1 = max(int(np.floor(u - half)), 0), min(int(np.ceil(u + half)) + 1, w)
+            v0, v1 = max(int(np.floor(v - half)), 0), min(int(np.ceil(v + half)) + 1, h)
+            if u0 >= u1 or v0 >= v1:
+                continue  # out of view
+            win_rays = rays[v0:v1, u0:u1].reshape(-1, 3) @ cam_rot.T
+            # The drawn sphere is tessellated and the depth buffer quantised: 2 mm misses 2% of the
+            # segmentation's marker pixels (silhouettes), max(2 mm, r/4) none, at 1-8% extra pixels
+            # that lie within that distance of the marker (measured on reach/push/door-lock/faucet).
+            tol = max(2e-3, 0.25 * radius)
+            hit = sphere_pixel_mask(win_rays, depth[v0:v1, u0:u1], cam_pos, center, radius, tol)
+            mask[v0:v1, u0:u1] |= hit.reshape(v1 - v0, u1 - u0)
+        return mask.reshape(-1)
+
+    def crop_keep(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points of every pixel (H*W, 3) float64 and the crop mask (H*W,) bool.
+
+        The mask tests ``q = R p`` against the box, with p the pixel's point in the crop frame (world or
+        camera, ``crop_frame``), unprojected with ``crop_pixel_offset`` (the returned points never are).
+        ``build()`` uses :meth:`_crop`, which gives the same kept points without unprojecting the rest.
+        """
+        keep, _ = self._crop(depth)
+        if self.config.crop_frame == "camera":
+            return self._camera_to_world(self._rays * depth.reshape(-1, 1).astype(np.float64)), keep
+        cam_pos, cam_mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
+        return depth_to_world_points(depth, self._rays, cam_pos, cam_mat), keep
+
+    def _camera_to_world(self, p_cam: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N, 3) -> world (N, 3) float64, row by row.
+
+        Written element-wise (no matmul), so a point gets bit-identical coordinates whether it is
+        transformed alone, among the kept ones, or with the whole image.
+        """
+        rot = np.asarray(self.data.cam_xmat[self.cam_id], np.float64).reshape(3, 3)
+        pos = np.asarray(self.data.cam_xpos[self.cam_id], np.float64)
+        return p_cam[:, 0:1] * rot[:, 0] + p_cam[:, 1:2] * rot[:, 1] + p_cam[:, 2:3] * rot[:, 2] + pos
+
+    def _crop(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(crop mask (H*W,) bool, world points of the kept pixels (N, 3) float64)."""
         cfg = self.config
-        pts = depth_to_world_points(
-            depth, self._rays, self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
+        if cfg.crop_frame == "camera":
+            flat = depth.reshape(-1, 1).astype(np.float64)
+            keep = crop_mask(self._crop_rays * flat, self._lo, self._hi, self._crop_rot)
+            return keep, self._camera_to_world(self._rays[keep] * flat[keep])
+        cam_pos, cam_mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
+        pts = depth_to_world_points(depth, self._rays, cam_pos, cam_mat)
+        p_crop = (
+            pts
+            if self._crop_rays is self._rays
+            else depth_to_world_points(depth, self._crop_rays, cam_pos, cam_mat)
         )
-        keep = crop_mask(pts, self._lo, self._hi)
-        pts = pts[keep].astype(np.float32)
-        if cfg.use_rgb:
-            colors = rgb.reshape(-1, 3)[keep].astype(np.float32) / 255.0
-            pts = np.concatenate([pts, colors], axis=1)
-        return pts
+        keep = crop_mask(p_crop, self._lo, self._hi, self._crop_rot)
+        return keep, pts[keep]
+
+    def points_from_rgbd(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Cropped (not yet sampled) points (N, 3|6) float32 from a :meth:`render_rgbd` pair."""
+        keep, kept = self._crop(depth)
+        return self._with_colors(kept.astype(np.float32), rgb, keep)
+
+    def _with_colors(self, pts: np.ndarray, rgb: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        if not self.config.use_rgb:
+            return pts
+        colors = rgb.reshape(-1, 3)[keep].astype(np.float32) / 255.0
+        return np.concatenate([pts, colors], axis=1)
+
+    def crop_and_mark(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Cropped points (N, 3|6) float32 and, with ``goal_points > 0``, which of them show a goal (N,) bool."""
+        keep, kept = self._crop(depth)
+        cropped = self._with_colors(kept.astype(np.float32), rgb, keep)
+        on_goal = self.goal_pixel_mask(depth)[keep] if self.config.goal_points > 0 else None
+        return cropped, on_goal
+
+    def sample(self, cropped: np.ndarray, on_goal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`crop_and_mark` output -> (cloud (P, 3|6) float32, goal flag per row (P,) bool)."""
+        cfg = self.config
+        if cropped.shape[0] == 0:
+            return np.zeros((cfg.num_points, cfg.point_dim), np.float32), np.zeros(cfg.num_points, bool)
+        if on_goal is None:
+            idx = sample_indices(cropped, cfg.num_points, cfg.fps_bucket_height)
+            return cropped[idx], np.zeros(cfg.num_points, bool)
+        idx = sample_with_reserve(cropped, on_goal, cfg.num_points, cfg.goal_points, cfg.fps_bucket_height)
+        return cropped[idx], on_goal[idx]
+
+    def cloud_from_rgbd(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The sampled cloud (P, 3|6) float32 of a :meth:`render_rgbd` pair and its goal flags (P,) bool.
+
+        The goal flags are all False unless ``goal_points > 0`` (tests and diagnostics use them).
+        """
+        return self.sample(*self.crop_and_mark(rgb, depth))
 
     def build(self) -> dict[str, np.ndarray]:
         """The observation of the current state.
@@ -398,11 +642,12 @@ class ObservationBuilder:
         # without recomputing them (assembly-v3's nut body is 18 cm off right after reset).
         # mj_forward leaves the trajectory unchanged (the solver warm start is only saved by mj_step).
         mujoco.mj_forward(self.model, self.data)
+        self.place_goal_markers()
         rgb, depth = self.render_rgbd()
         t1 = time.perf_counter()
-        pts = self.points_from_rgbd(rgb, depth)
+        cropped, on_goal = self.crop_and_mark(rgb, depth)
         t2 = time.perf_counter()
-        cloud = sample_points(pts, self.config.num_points, self.config.fps_bucket_height)
+        cloud, _ = self.sample(cropped, on_goal)
         t3 = time.perf_counter()
         obs = {
             "pixels": self.to_upright(rgb),
@@ -426,5 +671,8 @@ class ObservationBuilder:
             self._renderer = None
 
     def __del__(self) -> None:
-        with contextlib.suppress(Exception):
+        # No contextlib here: at interpreter exit it may already be torn down when this runs.
+        try:  # noqa: SIM105
             self.close()
+        except Exception:
+            pass

@@ -66,7 +66,8 @@ class XMetaWorldEnv(gym.Env):
 
     Args:
         task: MetaWorld v3 task name, e.g. ``"assembly-v3"``; see :data:`~.tasks.SUPPORTED_TASKS`.
-        obs: observation settings (must match the ones the training data was recorded with).
+        obs: observation settings (must match the ones the training data was recorded with; e.g.
+            ``ObservationConfig(preset="dp3")``, from the CLI ``--env.obs.preset=dp3``).
         episode_length: step cap; None uses :func:`~.tasks.default_episode_length`.
         terminate_on_success: end the episode at the first successful step (as LeRobot's metaworld env).
         render_mode: only ``"rgb_array"``; ``render()`` returns the last observation's ``pixels``.

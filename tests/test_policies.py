@@ -293,6 +293,16 @@ def test_observation_settings_mismatch_is_a_clear_error_and_can_be_overridden():
     policy.select_action(other)  # knowingly evaluated elsewhere
     make_policy("x_dp3").eval().select_action(other)  # trained on data that does not say: nothing to check
 
+    # a checkpoint from before a settings field existed: the field had the default preset's value
+    from lerobot_ximitator.envs.observation_config import ObservationConfig
+
+    old = {k: v for k, v in ObservationConfig(num_points=64).to_dict().items() if k not in ("znear", "goal_points")}
+    env_now = {**env_obs(1), "info": {INFO_KEY: ObservationConfig(num_points=64).to_dict()}}
+    make_policy("x_dp3", observation_settings=old).eval().select_action(env_now)
+    env_dp3 = {**env_obs(1), "info": {INFO_KEY: ObservationConfig(preset="dp3", num_points=64).to_dict()}}
+    with pytest.raises(ValueError, match="znear: trained with 0.01, env has 0.1"):
+        make_policy("x_dp3", observation_settings=old).eval().select_action(env_dp3)
+
 
 def test_observation_settings_are_read_from_the_training_dataset(tmp_path):
     import json

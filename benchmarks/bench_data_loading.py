@@ -30,9 +30,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
-import platform
-import shlex
 import statistics
 import sys
 import tempfile
@@ -45,8 +42,8 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
-import lerobot  # noqa: E402
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
+from bench_env import command, loadavg, machine  # noqa: E402
 from lerobot.configs.default import DatasetConfig  # noqa: E402
 from lerobot.configs.train import TrainPipelineConfig  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
@@ -94,37 +91,6 @@ def loader(ds: LeRobotDataset) -> torch.utils.data.DataLoader:
         absolute_to_relative_idx=ds.absolute_to_relative_idx,
     )
     return torch.utils.data.DataLoader(ds, batch_size=BATCH, sampler=sampler, num_workers=0)
-
-
-def machine() -> str:
-    model = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (
-        f"{model}; os.cpu_count()={os.cpu_count()}, torch threads={torch.get_num_threads()}; "
-        f"torch {torch.__version__}, lerobot {getattr(lerobot, '__version__', '?')}, "
-        f"python {platform.python_version()}"
-    )
-
-
-def loadavg() -> str:
-    try:
-        return "/".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "?"
-
-
-def command() -> str:
-    exe = Path(sys.executable)
-    exe_str = str(exe.relative_to(REPO)) if exe.is_relative_to(REPO) else str(exe)
-    script = Path(sys.argv[0]).resolve()
-    script_str = str(script.relative_to(REPO)) if script.is_relative_to(REPO) else str(script)
-    return f"cd {REPO} && {shlex.join([exe_str, script_str, *sys.argv[1:]])}"
 
 
 def main() -> None:

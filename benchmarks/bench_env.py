@@ -1,0 +1,47 @@
+"""What every benchmark's results file records about the run: the machine, its load, the exact command."""
+
+from __future__ import annotations
+
+import os
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+import lerobot
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    """CPU model, core and torch thread counts, torch / lerobot / python versions."""
+    model = platform.processor() or "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{model}; os.cpu_count()={os.cpu_count()}, torch threads={torch.get_num_threads()}; "
+        f"torch {torch.__version__}, lerobot {getattr(lerobot, '__version__', '?')}, python {platform.python_version()}"
+    )
+
+
+def loadavg() -> str:
+    """The 1/5/15-minute load averages ("?" where the OS does not say)."""
+    try:
+        return "/".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def command() -> str:
+    """The command line that reproduces this run, relative to the repository root."""
+    exe = Path(sys.executable)
+    exe_str = str(exe.relative_to(REPO)) if exe.is_relative_to(REPO) else str(exe)
+    script = Path(sys.argv[0]).resolve()
+    script_str = str(script.relative_to(REPO)) if script.is_relative_to(REPO) else str(script)
+    return f"cd {REPO} && {shlex.join([exe_str, script_str, *sys.argv[1:]])}"

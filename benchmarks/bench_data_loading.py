@@ -43,7 +43,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
-from bench_env import command, loadavg, machine  # noqa: E402
+from bench_common import command, interleaved_times, loadavg, machine  # noqa: E402
 from lerobot.configs.default import DatasetConfig  # noqa: E402
 from lerobot.configs.train import TrainPipelineConfig  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
@@ -56,18 +56,6 @@ from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config  # n
 
 NUM_POINTS, EPISODES, EPISODE_LENGTH, BATCH, SEED = 512, 10, 100, 64, 0
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "data_loading.txt"
-
-
-def interleaved(fns: dict[str, Callable[[], None]], repeats: int) -> dict[str, list[float]]:
-    """Seconds per call of each fn, repetitions interleaved with the order flipped every repeat."""
-    times: dict[str, list[float]] = {name: [] for name in fns}
-    order = list(fns)
-    for rep in range(repeats):
-        for name in order if rep % 2 == 0 else reversed(order):
-            t0 = time.perf_counter()
-            fns[name]()
-            times[name].append(time.perf_counter() - t0)
-    return times
 
 
 def assert_identical(a: dict, b: dict, where: int) -> None:
@@ -138,7 +126,7 @@ def main() -> None:
         def samples(ds: LeRobotDataset) -> Callable[[], None]:
             return lambda: [ds[i] for i in indices]
 
-        per_sample = interleaved({"fast": samples(fast), "lerobot": samples(lerobot_ds)}, repeats)
+        per_sample = interleaved_times({"fast": samples(fast), "lerobot": samples(lerobot_ds)}, repeats)
         per_sample = {k: [t / num_samples for t in v] for k, v in per_sample.items()}
 
         def batch_pass(ds: LeRobotDataset) -> Callable[[], None]:
@@ -149,7 +137,7 @@ def main() -> None:
 
             return run
 
-        per_batch = interleaved({"fast": batch_pass(fast), "lerobot": batch_pass(lerobot_ds)}, batch_repeats)
+        per_batch = interleaved_times({"fast": batch_pass(fast), "lerobot": batch_pass(lerobot_ds)}, batch_repeats)
         per_batch = {k: [t / batches for t in v] for k, v in per_batch.items()}
         windows_used = {k: len(v) for k, v in fast.delta_timestamps.items()}
 

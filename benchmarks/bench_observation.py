@@ -146,14 +146,7 @@ def build_median_ms(task: str, cfg: ObservationConfig, n: int) -> float:
 
 def _goal_pixels_by_segmentation(b: ObservationBuilder) -> np.ndarray:
     """(H*W,) bool: pixels whose segmentation id is one of the task's goal-marker sites."""
-    r = b._renderer
-    r.update_scene(b.data, camera=b.cam_id)
-    r.enable_segmentation_rendering()
-    try:
-        seg = r.render().copy()
-    finally:
-        r.disable_segmentation_rendering()
-    objid, objtype = seg[..., 0].reshape(-1), seg[..., 1].reshape(-1)
+    objid, objtype = b.render_segmentation()
     return (objtype == int(mujoco.mjtObj.mjOBJ_SITE)) & np.isin(objid, b.goal_site_ids())
 
 

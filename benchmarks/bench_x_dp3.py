@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
-from bench_env import command, loadavg, machine  # noqa: E402
+from bench_common import command, interleaved_times, loadavg, machine  # noqa: E402
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from tiny_dataset import make_tiny_dataset  # noqa: E402
@@ -174,13 +174,7 @@ def interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int)
     for _ in range(warmup):
         for fn in fns.values():
             fn()
-    times: dict[str, list[float]] = {name: [] for name in fns}
-    order = list(fns)
-    for rep in range(repeats):
-        for name in order if rep % 2 == 0 else reversed(order):
-            t0 = time.perf_counter()
-            fns[name]()
-            times[name].append(time.perf_counter() - t0)
+    times = interleaved_times(fns, repeats)
     return {name: Timing(statistics.median(ts), min(ts)) for name, ts in times.items()}
 
 

@@ -38,25 +38,9 @@ BRIEF_TASKS = [
 ]
 
 
-def _segmentation(builder: ObservationBuilder) -> tuple[np.ndarray, np.ndarray]:
-    """MuJoCo's segmentation rendering of the builder's camera: (objid, objtype), each (H*W,) row-major.
-
-    Same camera, same image convention as ``render_rgbd`` (not flipped): an independent ground truth of
-    what each pixel shows.
-    """
-    r = builder._renderer
-    r.update_scene(builder.data, camera=builder.cam_id)
-    r.enable_segmentation_rendering()
-    try:
-        seg = r.render().copy()
-    finally:
-        r.disable_segmentation_rendering()
-    return seg[..., 0].reshape(-1), seg[..., 1].reshape(-1)
-
-
 def _goal_pixels(builder: ObservationBuilder) -> np.ndarray:
     """(H*W,) bool: pixels that show one of the task's goal-marker sites, by segmentation."""
-    objid, objtype = _segmentation(builder)
+    objid, objtype = builder.render_segmentation()
     is_site = objtype == int(mujoco.mjtObj.mjOBJ_SITE)
     return is_site & np.isin(objid, builder.goal_site_ids())
 
@@ -70,7 +54,7 @@ def _target_points(builder: ObservationBuilder, body_ids: set[int]) -> np.ndarra
     cfg = builder.config
     rays = pixel_rays(cfg.image_height, cfg.image_width, float(m.cam_fovy[builder.cam_id]))
     pts = depth_to_world_points(depth, rays, *builder.camera_pose())
-    objid, objtype = _segmentation(builder)
+    objid, objtype = builder.render_segmentation()
     is_geom = (objtype == int(mujoco.mjtObj.mjOBJ_GEOM)) & (objid >= 0)
     on_target = np.zeros_like(is_geom)
     on_target[is_geom] = np.isin(m.geom_bodyid[objid[is_geom]], list(body_ids))

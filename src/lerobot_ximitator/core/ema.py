@@ -69,22 +69,24 @@ class ParameterEMA:
         return int(self.ema.optimization_step)
 
     def _params(self) -> list[nn.Parameter]:
-        return list(self.module.parameters())
+        """The module's parameters, with the EMA tensors moved to their device if they are elsewhere
+        (a state restored on the CPU, a policy moved after the EMA was made)."""
+        params = list(self.module.parameters())
+        if self.ema.shadow_params and self.ema.shadow_params[0].device != params[0].device:
+            self.ema.to(device=params[0].device)
+        return params
 
     def step(self) -> None:
         """Advance the average with the module's current (raw) weights; call after each optimiser step."""
         if self.applied:
             raise RuntimeError("EMA step while the EMA weights are swapped in: call policy.train() first")
-        params = self._params()
-        self.ema.to(device=params[0].device)
-        self.ema.step(params)
+        self.ema.step(self._params())
 
     def apply(self, on: bool) -> None:
         """Swap the EMA weights into the module (on) or the raw weights back (off). Idempotent."""
         if on == self.applied:
             return
         params = self._params()
-        self.ema.to(device=params[0].device)
         if on:
             self.ema.store(params)
             self.ema.copy_to(params)

@@ -456,6 +456,21 @@ class ObservationBuilder:
         finally:
             r.disable_depth_rendering()
 
+    def render_segmentation(self) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's segmentation rendering of the camera: (objid, objtype), each (H*W,) int, row-major.
+
+        Same camera and image convention as :meth:`render_rgbd` (not flipped): an independent ground
+        truth of what each pixel shows (for benchmarks/tests).
+        """
+        r = self._require_renderer()
+        r.update_scene(self.data, camera=self.cam_id)
+        r.enable_segmentation_rendering()
+        try:
+            seg = r.render().copy()
+        finally:
+            r.disable_segmentation_rendering()
+        return seg[..., 0].reshape(-1), seg[..., 1].reshape(-1)
+
     def to_upright(self, image: np.ndarray) -> np.ndarray:
         """Undo the camera's image flip (corner2: both axes); other cameras pass through."""
         return np.ascontiguousarray(np.flip(image, (0, 1))) if self._flip else image
@@ -594,11 +609,6 @@ class ObservationBuilder:
         keep = crop_mask(p_crop, self._lo, self._hi, self._crop_rot)
         return keep, pts[keep]
 
-    def points_from_rgbd(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Cropped (not yet sampled) points (N, 3|6) float32 from a :meth:`render_rgbd` pair."""
-        keep, kept = self._crop(depth)
-        return self._with_colors(kept.astype(np.float32), rgb, keep)
-
     def _with_colors(self, pts: np.ndarray, rgb: np.ndarray, keep: np.ndarray) -> np.ndarray:
         if not self.config.use_rgb:
             return pts
@@ -622,13 +632,6 @@ class ObservationBuilder:
             return cropped[idx], np.zeros(cfg.num_points, bool)
         idx = sample_with_reserve(cropped, on_goal, cfg.num_points, cfg.goal_points, cfg.fps_bucket_height)
         return cropped[idx], on_goal[idx]
-
-    def cloud_from_rgbd(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The sampled cloud (P, 3|6) float32 of a :meth:`render_rgbd` pair and its goal flags (P,) bool.
-
-        The goal flags are all False unless ``goal_points > 0`` (tests and diagnostics use them).
-        """
-        return self.sample(*self.crop_and_mark(rgb, depth))
 
     def build(self) -> dict[str, np.ndarray]:
         """The observation of the current state.

@@ -1,4 +1,5 @@
-"""What every benchmark's results file records about the run: the machine, its load, the exact command."""
+"""Shared by the benchmarks: interleaved timing, and what a results file records about the run
+(the machine, its load, the exact command)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import os
 import platform
 import shlex
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import lerobot
@@ -45,3 +48,19 @@ def command() -> str:
     script = Path(sys.argv[0]).resolve()
     script_str = str(script.relative_to(REPO)) if script.is_relative_to(REPO) else str(script)
     return f"cd {REPO} && {shlex.join([exe_str, script_str, *sys.argv[1:]])}"
+
+
+def interleaved_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, list[float]]:
+    """Seconds per call of each fn, calls interleaved A B, B A, A B, ...
+
+    The order flips every repeat so neither variant always runs first after the other, and machine
+    noise hits both alike.
+    """
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    order = list(fns)
+    for rep in range(repeats):
+        for name in order if rep % 2 == 0 else reversed(order):
+            t0 = time.perf_counter()
+            fns[name]()
+            times[name].append(time.perf_counter() - t0)
+    return times

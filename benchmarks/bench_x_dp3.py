@@ -277,7 +277,7 @@ def main() -> None:
     inter = xdp3.interaction
     breakdown = (
         f"x_dp3 parameters: encoder {count(xdp3.encoder):,}, action head {count(xdp3.action_head):,}, "
-        f"phi_a {count(inter.phi_a):,}, phi_p {count(inter.phi_p):,}, pose head {count(inter.pose_head):,}"
+        f"phi_a {count(inter.cond.phi_a):,}, phi_p {count(inter.cond.phi_p):,}, pose head {count(inter.pose_head):,}"
     )
 
     # 2. training step

@@ -63,3 +63,64 @@ def env_obs(batch_size: int, seed: int = 0) -> dict[str, torch.Tensor]:
         "observation.point_cloud": torch.rand(batch_size, P, 3, generator=g),
         "observation.state": torch.rand(batch_size, DS, generator=g),
     }
+
+
+# --- x_act: a small ACT (64x64 images, two cameras, d 32) ------------------------------------
+
+CAMERAS = ("observation.images.front", "observation.images.wrist")
+IMAGE = (3, 64, 64)
+
+
+def x_act_features(pose_dim: int | None = 9, cameras=CAMERAS, image=IMAGE) -> dict[str, PolicyFeature]:
+    f = {cam: PolicyFeature(type=FeatureType.VISUAL, shape=image) for cam in cameras}
+    f["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(DS,))
+    if pose_dim is not None:
+        f["observation.object_pose"] = PolicyFeature(type=FeatureType.STATE, shape=(pose_dim,))
+    return f
+
+
+def make_x_act_config(pose_dim: int | None = 9, **overrides):
+    from lerobot_ximitator.policies.x_act.configuration_x_act import XACTConfig
+
+    settings = dict(
+        input_features=x_act_features(pose_dim),
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(DA,))},
+        device="cpu",
+        pretrained_backbone_weights=None,
+        dim_model=32,
+        n_heads=4,
+        dim_feedforward=64,
+        n_encoder_layers=2,
+        n_vae_encoder_layers=1,
+        latent_dim=8,
+        chunk_size=16,
+        n_action_steps=4,
+        interaction=InteractionConfig(fusion="concat", n_cond_steps=4, pose_head=small_head()),
+    )
+    settings.update(overrides)
+    return XACTConfig(**settings)
+
+
+def make_x_act(dataset_meta=None, **overrides):
+    from lerobot_ximitator.policies.x_act.modeling_x_act import XACTPolicy
+
+    return XACTPolicy(make_x_act_config(**overrides), dataset_meta=dataset_meta)
+
+
+def x_act_env_obs(batch_size: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = {cam: torch.rand(batch_size, *IMAGE, generator=g) for cam in CAMERAS}
+    obs["observation.state"] = torch.rand(batch_size, DS, generator=g)
+    return obs
+
+
+def x_act_train_batch(policy, batch_size: int = 4, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    w = len(cfg.action_delta_indices)
+    b = x_act_env_obs(batch_size, seed)
+    b["action"] = torch.rand(batch_size, w, DA, generator=g) * 2 - 1
+    b["action_is_pad"] = torch.zeros(batch_size, w, dtype=torch.bool)
+    b["observation.object_pose"] = torch.rand(batch_size, w, cfg.pose_dim, generator=g) * 2 - 1
+    b["observation.object_pose_is_pad"] = torch.zeros(batch_size, w, dtype=torch.bool)
+    return b

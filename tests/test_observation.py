@@ -356,6 +356,7 @@ def test_presets_resolve_and_explicit_fields_override():
         "state": "tcp_fingers",
         "goal_points": 0,
         "goal_markers_at_target": False,
+        "cameras": [],
     }
     dp3 = ObservationConfig(preset="dp3")
     for name, value in _DP3_FIELDS.items():

@@ -10,14 +10,14 @@ So the test asserts, for several (K, N):
 * the condition of every chunk is exactly frames t-N .. t-1 (actions and poses);
 * ``has_past`` is the training rule (no conditional frame before the episode start).
 
-Add a policy type to ``X_POLICIES`` when it lands (x_act, x_rise); the test is the same.
+Add a policy type to ``X_POLICIES`` when it lands (x_rise); the test is the same.
 """
 
 from __future__ import annotations
 
 import pytest
 import torch
-from common import env_obs, make_policy
+from common import env_obs, make_policy, make_x_act, x_act_env_obs
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 
@@ -34,7 +34,17 @@ def _x_dp3(n_action_steps: int, n_cond_steps: int):
     )
 
 
-X_POLICIES = {"x_dp3": _x_dp3}
+def _x_act(n_action_steps: int, n_cond_steps: int):
+    from common import small_head
+
+    return make_x_act(
+        n_action_steps=n_action_steps,
+        interaction=InteractionConfig(fusion="concat", n_cond_steps=n_cond_steps, pose_head=small_head()),
+    )
+
+
+# policy type -> (builder(K, N), env observation builder(batch, seed))
+X_POLICIES = {"x_dp3": (_x_dp3, env_obs), "x_act": (_x_act, x_act_env_obs)}
 K_N = [(8, 8), (3, 8), (12, 4), (15, 8)]
 
 
@@ -53,10 +63,15 @@ class FrameIndexChunks:
         frames = torch.arange(start, start + cfg.horizon, dtype=torch.float32)  # (H,)
         rows = torch.arange(batch, dtype=torch.float32)[:, None] * ROW_OFFSET  # (B, 1)
         values = (frames[None] + rows)[..., None]  # (B, H, 1)
-        actions = values.expand(batch, cfg.horizon, self.policy.action_dim).clone()
+        actions = values.expand(batch, cfg.horizon, cfg.action_feature.shape[0]).clone()
         poses = values.expand(batch, cfg.horizon, cfg.pose_dim).clone()
         self.calls.append(
-            {"t": self.now, "past_actions": past_actions.clone(), "past_poses": past_poses.clone(), "has_past": has_past.clone()}
+            {
+                "t": self.now,
+                "past_actions": past_actions.clone(),
+                "past_poses": past_poses.clone(),
+                "has_past": has_past.clone(),
+            }
         )
         return actions, poses
 
@@ -82,14 +97,16 @@ def _check_conditions(policy, calls: list[dict], n: int, batch: int) -> None:
 @pytest.mark.parametrize("policy_type", sorted(X_POLICIES))
 @pytest.mark.parametrize(("k", "n"), K_N)
 def test_select_action_time_indexing(policy_type, k, n):
-    policy = X_POLICIES[policy_type](k, n).eval()
+    build, env_obs = X_POLICIES[policy_type]
+    policy = build(k, n).eval()
+    action_dim = policy.config.action_feature.shape[0]
     stub = FrameIndexChunks(policy)
     policy.generate_chunks = stub
     batch, steps = 2, 3 * max(k, n) + 2
     for t in range(steps):
         stub.now = t
         action = policy.select_action(env_obs(batch, seed=t))
-        assert torch.equal(action, _expected(t, batch, policy.action_dim)), f"action at t={t}"
+        assert torch.equal(action, _expected(t, batch, action_dim)), f"action at t={t}"
         assert torch.equal(policy.current_pose, _expected(t, batch, policy.config.pose_dim)), f"pose at t={t}"
     assert [c["t"] for c in stub.calls] == list(range(0, steps, k))  # a new chunk every K steps
     _check_conditions(policy, stub.calls, n, batch)
@@ -105,14 +122,16 @@ def test_select_action_time_indexing(policy_type, k, n):
 @pytest.mark.parametrize(("k", "n"), K_N)
 def test_predict_action_chunk_time_indexing(policy_type, k, n):
     """The chunk API (LeRobot's async policy server): each call is one chunk of K executed steps."""
-    policy = X_POLICIES[policy_type](k, n).eval()
+    build, env_obs = X_POLICIES[policy_type]
+    policy = build(k, n).eval()
+    action_dim = policy.config.action_feature.shape[0]
     stub = FrameIndexChunks(policy)
     policy.generate_chunks = stub
     batch = 2
     for call in range(4):
         stub.now = t = call * k
         chunk = policy.predict_action_chunk(env_obs(batch, seed=call))
-        assert chunk.shape == (batch, k, policy.action_dim)
-        want = torch.stack([_expected(t + j, batch, policy.action_dim) for j in range(k)], dim=1)
+        assert chunk.shape == (batch, k, action_dim)
+        want = torch.stack([_expected(t + j, batch, action_dim) for j in range(k)], dim=1)
         assert torch.equal(chunk, want), f"chunk at t={t}"
     _check_conditions(policy, stub.calls, n, batch)

@@ -41,8 +41,21 @@ def read_dataset_observation_settings(root: str | Path | None) -> dict[str, Any]
     try:
         settings = json.loads(path.read_text()).get("obs")
     except (json.JSONDecodeError, AttributeError) as e:
-        raise ValueError(f"{path} is not a valid observation-settings file ({e}); re-record the dataset") from e
+        raise ValueError(
+            f"{path} is not a valid observation-settings file ({e}); re-record the dataset"
+        ) from e
     return resolved(settings) if isinstance(settings, dict) else None
+
+
+def adopt_dataset_observation_settings(config: Any, dataset_meta: Any) -> None:
+    """Training: copy the dataset's settings into ``config.observation_settings`` (checked at evaluation).
+
+    ``dataset_meta`` is what lerobot-train passes to a policy's constructor (None when the policy is
+    loaded for evaluation: the settings then come from the saved config).
+    """
+    settings = read_dataset_observation_settings(getattr(dataset_meta, "root", None))
+    if settings is not None:
+        config.observation_settings = settings
 
 
 def resolved(settings: dict[str, Any]) -> dict[str, Any]:

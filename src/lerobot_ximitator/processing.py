@@ -1,13 +1,15 @@
-"""Pre/post-processors shared by the point-cloud policies (dp3, x_dp3).
+"""Pre/post-processors shared by this package's policies (dp3, x_dp3, x_act).
 
-Normalisation choice (all MIN_MAX to [-1, 1], as DP3 does, with two deliberate changes):
+Each policy keeps its base's normalisation modes per feature type (``normalization_mapping``: DP3
+MIN_MAX everywhere, ACT MEAN_STD), with these adaptations (DP3's modes shown):
 
 * ``observation.point_cloud``: one min/max per channel (x, y, z[, r, g, b]) over all points, so
   the cloud is scaled as a whole and keeps its geometry up to a per-axis scale. Per-point-index
   stats, shape (P, C), would mean nothing after farthest point sampling (the order of points is
   arbitrary); LeRobot 0.6.1 already pools them to (C,), and stats of shape (P, C) (other LeRobot
   versions, hand-made stats) are pooled here.
-* ``observation.object_pose``: translations are min-max scaled per axis (with a range of at least
+* ``observation.object_pose``: always MIN_MAX, whatever the policy's mapping says (the pose head
+  samples in [-1, 1] and the rotation part must stay rotation-matrix columns): translations are min-max scaled per axis (with a range of at least
   ``MIN_TRANSLATION_RANGE`` metres, so an object that never moves along an axis does not blow up);
   the 6-d rotation entries get min = -1, max = 1, which makes their normalisation the identity: they
   stay columns of a rotation matrix, and the predicted rotation decodes with Gram-Schmidt as is.
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.processor import (
     AddBatchDimensionProcessorStep,
     DataProcessorPipeline,
@@ -151,6 +153,19 @@ class PointCloudPoseNormalizerStep(NormalizerProcessorStep):
         self.stats = adapt_stats(self.stats)
         super().__post_init__()
 
+    def _apply_transform(
+        self, tensor: torch.Tensor, key: str, feature_type: FeatureType, *, inverse: bool = False
+    ) -> torch.Tensor:
+        if key != OBJECT_POSE:
+            return super()._apply_transform(tensor, key, feature_type, inverse=inverse)
+        # LeRobot picks the mode by feature type; the pose is MIN_MAX for every policy (module docstring).
+        mapped = self.norm_map
+        self.norm_map = {**mapped, feature_type: NormalizationMode.MIN_MAX}
+        try:
+            return super()._apply_transform(tensor, key, feature_type, inverse=inverse)
+        finally:
+            self.norm_map = mapped
+
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         super().load_state_dict(state)
         # Checkpoints written by this step hold adapted stats already (adaptation is idempotent);
@@ -161,16 +176,14 @@ class PointCloudPoseNormalizerStep(NormalizerProcessorStep):
 
     def get_config(self) -> dict[str, Any]:
         config = super().get_config()
-        config["features"] = {
-            k: v for k, v in config["features"].items() if k not in self.target_features
-        }
+        config["features"] = {k: v for k, v in config["features"].items() if k not in self.target_features}
         config["target_features"] = {
             key: {"type": ft.type.value, "shape": list(ft.shape)} for key, ft in self.target_features.items()
         }
         return config
 
 
-def make_point_cloud_pre_post_processors(
+def make_pre_post_processors(
     config: PreTrainedConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
     target_features: dict[str, PolicyFeature] | None = None,
@@ -242,7 +255,7 @@ def check_lerobot_processor_compatibility() -> None:
 
 
 def find_normalizer(pipeline: PolicyProcessorPipeline) -> PointCloudPoseNormalizerStep:
-    """The normaliser step of a pre-processor made by :func:`make_point_cloud_pre_post_processors`."""
+    """The normaliser step of a pre-processor made by :func:`make_pre_post_processors`."""
     for step in pipeline.steps:
         if isinstance(step, PointCloudPoseNormalizerStep):
             return step

@@ -83,9 +83,17 @@ class DiffusionHeadConfig:
             )
 
 
-def pose_head_default() -> DiffusionHeadConfig:
-    """The lightweight pose head: a 2-stage UNet, about 1/5 of DP3-simple's action UNet."""
-    return DiffusionHeadConfig(down_dims=(64, 128), diffusion_step_embed_dim=64)
+@dataclass
+class PoseHeadConfig(DiffusionHeadConfig):
+    """The lightweight pose head: a 2-stage UNet, about 1/5 of DP3-simple's action UNet.
+
+    A class of its own (not a ``DiffusionHeadConfig`` made by a factory) because draccus builds a
+    nested config from the class defaults as soon as one of its fields is given on the command line:
+    ``--policy.interaction.pose_head.num_inference_steps=2`` must keep these sizes.
+    """
+
+    down_dims: tuple[int, ...] = (64, 128)
+    diffusion_step_embed_dim: int = 64
 
 
 class DiffusionChunkHead(nn.Module):

@@ -4,9 +4,9 @@
     P_t = F_p( Cond_p( phi_p(A_prev), F_vis_t ) )     # poses conditioned on past actions
 
 This module holds the pieces that do not depend on the base policy: the training window
-(:class:`ChunkWindow`), the projectors phi (:class:`MLPProjector`), the fusion Cond
-(:class:`AddFusion`), condition-noise augmentation, the lightweight pose head and the history of
-executed chunks, bundled in :class:`PoseActionInteraction`. A base policy supplies F_vis and its
+(:class:`ChunkWindow`), condition-noise augmentation, the lightweight pose head and the history of
+executed chunks, bundled with phi and Cond (:mod:`lerobot_ximitator.core.conditions`, chosen by
+``interaction.fusion``) in :class:`PoseActionInteraction`. A base policy supplies F_vis and its
 action head; everything else comes from here.
 """
 
@@ -14,11 +14,13 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, DiffusionHeadConfig, pose_head_default
+from lerobot_ximitator.core.conditions import CONDS, AddCond, ConcatCond
+from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.pose import POSE_DIM, num_objects
 
@@ -39,11 +41,15 @@ class InteractionConfig:
             min-max normalised to [-1, 1] per axis).
         rotation_noise_std: same for the 6-d rotation part, in units of rotation-matrix entries
             (the rotation columns are not rescaled by normalisation; they lie in [-1, 1]).
-        projector: the phi implementation; "mlp" = an MLP on the flattened chunk.
-        projector_hidden_dim: hidden width of phi.
-        projector_num_layers: number of Linear layers of phi (the paper's X-DP3 uses 3).
-        fusion: the Cond operator; "add" = F_vis + phi(chunk) (X-DP3). Concatenation and readout
-            tokens (X-ACT, X-RISE) will be added as further values.
+        fusion: the Cond operator and its phi (see :mod:`lerobot_ximitator.core.conditions`):
+            "add" = F_vis + MLP(chunk) (X-DP3); "concat" = per-step tokens refined by self- and
+            cross-attention, joining the base transformer's input (X-ACT). None = the policy type's
+            own (each type supports the values its base can take).
+        projector_hidden_dim: hidden width of the "add" phi MLP.
+        projector_num_layers: number of Linear layers of the "add" phi MLP (the paper's X-DP3 uses 3).
+        condition_self_attention_layers: self-attention layers over the N condition tokens ("concat").
+        condition_cross_attention_layers: cross-attention layers from the condition tokens to the
+            visual tokens ("concat"). Width, heads, feed-forward size and dropout are the base's.
     """
 
     n_cond_steps: int = 8
@@ -51,11 +57,12 @@ class InteractionConfig:
     action_noise_std: float = 0.05
     translation_noise_std: float = 0.05
     rotation_noise_std: float = 0.1
-    projector: str = "mlp"
+    fusion: str | None = None
     projector_hidden_dim: int = 256
     projector_num_layers: int = 3
-    fusion: str = "add"
-    pose_head: DiffusionHeadConfig = field(default_factory=pose_head_default)
+    condition_self_attention_layers: int = 1
+    condition_cross_attention_layers: int = 1
+    pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
 
     def validate(self, horizon: int) -> None:
         if not isinstance(self.n_cond_steps, int) or self.n_cond_steps < 1:
@@ -67,15 +74,15 @@ class InteractionConfig:
         for name in ("action_noise_std", "translation_noise_std", "rotation_noise_std"):
             if getattr(self, name) < 0:
                 raise ValueError(f"interaction.{name} must be >= 0, got {getattr(self, name)}")
-        if self.projector not in PROJECTORS:
+        if self.fusion is not None and self.fusion not in CONDS:
+            raise ValueError(f"interaction.fusion must be one of {sorted(CONDS)}, got {self.fusion!r}")
+        for name in ("projector_num_layers", "condition_cross_attention_layers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"interaction.{name} must be >= 1, got {getattr(self, name)}")
+        if self.condition_self_attention_layers < 0:
             raise ValueError(
-                f"interaction.projector must be one of {sorted(PROJECTORS)}, got {self.projector!r}"
-            )
-        if self.fusion not in FUSIONS:
-            raise ValueError(f"interaction.fusion must be one of {sorted(FUSIONS)}, got {self.fusion!r}")
-        if self.projector_num_layers < 1:
-            raise ValueError(
-                f"interaction.projector_num_layers must be >= 1, got {self.projector_num_layers}"
+                "interaction.condition_self_attention_layers must be >= 0, got "
+                f"{self.condition_self_attention_layers}"
             )
         self.pose_head.validate(horizon, "interaction.pose_head")
 
@@ -129,42 +136,6 @@ class ChunkWindow:
         return ~self.split_flags(is_pad)[0].any(dim=1)
 
 
-# --------------------------------------------------------------------------------------------
-# phi and Cond
-# --------------------------------------------------------------------------------------------
-
-
-class MLPProjector(nn.Module):
-    """phi: an MLP on the flattened chunk. (B, N, D) -> (B, out_dim)."""
-
-    def __init__(self, n_steps: int, step_dim: int, out_dim: int, hidden_dim: int, num_layers: int):
-        super().__init__()
-        dims = [n_steps * step_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
-        layers: list[nn.Module] = []
-        for i in range(num_layers):
-            layers.append(nn.Linear(dims[i], dims[i + 1]))
-            if i < num_layers - 1:
-                layers.append(nn.Mish())
-        self.net = nn.Sequential(*layers)
-
-    def forward(self, chunk: Tensor) -> Tensor:
-        return self.net(chunk.flatten(start_dim=1))
-
-
-PROJECTORS = {"mlp": MLPProjector}
-
-
-class AddFusion(nn.Module):
-    """Cond by element-wise addition: F_vis + phi(chunk) where a past exists, F_vis alone elsewhere."""
-
-    def forward(self, f_vis: Tensor, cond_feature: Tensor, has_past: Tensor) -> Tensor:
-        """f_vis, cond_feature: (B, C); has_past: (B,) bool -> (B, C)."""
-        return f_vis + cond_feature * has_past.to(f_vis.dtype).unsqueeze(-1)
-
-
-FUSIONS = {"add": AddFusion}
-
-
 def pose_noise_std(pose_dim: int, translation_std: float, rotation_std: float) -> Tensor:
     """(pose_dim,) per-dimension noise std: translation std on [tx,ty,tz], rotation std on r6d, per object."""
     per_object = torch.tensor([translation_std] * 3 + [rotation_std] * (POSE_DIM - 3))
@@ -177,18 +148,28 @@ def pose_noise_std(pose_dim: int, translation_std: float, rotation_std: float) -
 
 
 class PoseActionInteraction(nn.Module):
-    """Everything an X- policy adds to its base: phi_a, phi_p, Cond, the pose head and the history.
+    """Everything an X- policy adds to its base: phi_a, phi_p and Cond, the pose head and the history.
 
     Args:
         config: the interaction settings.
         action_dim: size of one action.
         pose_dim: 9n, size of one pose vector.
-        feature_dim: size of F_vis (the base policy's global condition).
+        feature_dim: size of F_vis: the base policy's global condition ("add"), or its token width
+            d_model ("concat").
         horizon: H, length of the predicted pose chunk (same as the action chunk).
+        n_heads, dim_feedforward, dropout: the base transformer's sizes, used by "concat".
     """
 
     def __init__(
-        self, config: InteractionConfig, action_dim: int, pose_dim: int, feature_dim: int, horizon: int
+        self,
+        config: InteractionConfig,
+        action_dim: int,
+        pose_dim: int,
+        feature_dim: int,
+        horizon: int,
+        n_heads: int | None = None,
+        dim_feedforward: int | None = None,
+        dropout: float = 0.0,
     ):
         super().__init__()
         num_objects(pose_dim)  # raises a clear error if not 9n
@@ -196,12 +177,32 @@ class PoseActionInteraction(nn.Module):
         self.action_dim = action_dim
         self.pose_dim = pose_dim
         n = config.n_cond_steps
-        projector = PROJECTORS[config.projector]
-        hidden, layers = config.projector_hidden_dim, config.projector_num_layers
-        self.phi_a = projector(n, pose_dim, feature_dim, hidden, layers)  # past poses -> action branch
-        self.phi_p = projector(n, action_dim, feature_dim, hidden, layers)  # past actions -> pose branch
-        self.fuse = FUSIONS[config.fusion]()
-        self.pose_head = DiffusionChunkHead(pose_dim, horizon, feature_dim, config.pose_head)
+        if config.fusion == "add":
+            self.cond = AddCond(
+                n, action_dim, pose_dim, feature_dim, config.projector_hidden_dim, config.projector_num_layers
+            )
+        elif config.fusion == "concat":
+            if n_heads is None or dim_feedforward is None:
+                raise ValueError(
+                    f"fusion {config.fusion!r} needs the base transformer's n_heads and dim_feedforward"
+                )
+            self.cond = ConcatCond(
+                n,
+                action_dim,
+                pose_dim,
+                feature_dim,
+                n_heads,
+                dim_feedforward,
+                dropout,
+                config.condition_self_attention_layers,
+                config.condition_cross_attention_layers,
+            )
+        else:
+            raise ValueError(
+                f"interaction.fusion={config.fusion!r}: expected one of {sorted(CONDS)} (a policy config resolves "
+                "None to its own default in __post_init__)"
+            )
+        self.pose_head = DiffusionChunkHead(pose_dim, horizon, self.cond.pose_cond_dim, config.pose_head)
         self.register_buffer(
             "pose_noise_std",
             pose_noise_std(pose_dim, config.translation_noise_std, config.rotation_noise_std),
@@ -232,26 +233,27 @@ class PoseActionInteraction(nn.Module):
         """(B, pose_dim) predicted pose of the frame whose action is returned next (None if none queued)."""
         return self._pose_queue.popleft() if self._pose_queue else None
 
-    def action_condition(self, f_vis: Tensor, past_poses: Tensor, has_past: Tensor) -> Tensor:
-        """Cond_a(phi_a(P_prev), F_vis): f_vis (B, C), past_poses (B, N, pose_dim), has_past (B,) -> (B, C)."""
-        return self.fuse(f_vis, self.phi_a(past_poses), has_past)
+    def action_condition(self, context: Any, past_poses: Tensor, has_past: Tensor) -> Tensor:
+        """Cond_a(phi_a(P_prev), F_vis). ``context`` is F_vis as the Cond takes it (add: (B, C); concat:
+        :class:`~lerobot_ximitator.core.conditions.VisualTokens`); past_poses (B, N, pose_dim); has_past (B,)."""
+        return self.cond.action(context, past_poses, has_past)
 
-    def pose_condition(self, f_vis: Tensor, past_actions: Tensor, has_past: Tensor) -> Tensor:
-        """Cond_p(phi_p(A_prev), F_vis): f_vis (B, C), past_actions (B, N, action_dim), has_past (B,) -> (B, C)."""
-        return self.fuse(f_vis, self.phi_p(past_actions), has_past)
+    def pose_condition(self, context: Any, past_actions: Tensor, has_past: Tensor) -> Tensor:
+        """Cond_p(phi_p(A_prev), F_vis) -> the pose head's condition (B, pose_cond_dim)."""
+        return self.cond.pose(context, past_actions, has_past)
 
     def conditions(
-        self, f_vis: Tensor, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+        self, context: Any, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Both branches' conditions: (action-branch (B, C), pose-branch (B, C))."""
-        return self.action_condition(f_vis, past_poses, has_past), self.pose_condition(
-            f_vis, past_actions, has_past
+        """Both branches' conditions: (action branch, pose branch (B, pose_cond_dim))."""
+        return self.action_condition(context, past_poses, has_past), self.pose_condition(
+            context, past_actions, has_past
         )
 
-    def past(self, f_vis: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The history's condition for a batch like ``f_vis``: (past_actions, past_poses, has_past)."""
+    def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past)."""
         return self.history.condition(
-            f_vis.shape[0], self.action_dim, self.pose_dim, f_vis.device, f_vis.dtype
+            reference.shape[0], self.action_dim, self.pose_dim, reference.device, reference.dtype
         )
 
     def augment(self, past_actions: Tensor, past_poses: Tensor) -> tuple[Tensor, Tensor]:
@@ -265,11 +267,11 @@ class PoseActionInteraction(nn.Module):
         return noisy_actions, noisy_poses
 
     def training_conditions(
-        self, f_vis: Tensor, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+        self, context: Any, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
     ) -> tuple[Tensor, Tensor]:
         """:meth:`conditions` on noise-augmented ground-truth past chunks."""
         past_actions, past_poses = self.augment(past_actions, past_poses)
-        return self.conditions(f_vis, past_actions, past_poses, has_past)
+        return self.conditions(context, past_actions, past_poses, has_past)
 
     def joint_loss(self, loss_action: Tensor, loss_pose: Tensor) -> Tensor:
         """L = L_action + lambda * L_pose, per sample (B,)."""

@@ -24,6 +24,7 @@ the inference twin of the training rule "no conditional frame before the episode
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from lerobot.configs.types import PolicyFeature
 from lerobot.utils.constants import ACTION
@@ -54,6 +55,19 @@ class InteractionConfigMixin:
 
     interaction: InteractionConfig
     pose_feature: PolicyFeature | None
+    supported_fusions: ClassVar[tuple[str, ...]] = ("add",)
+    """The ``interaction.fusion`` values this policy type's base can take (the first is its default)."""
+
+    def validate_interaction(self) -> None:
+        """Resolve and check the interaction settings against this config (call from ``__post_init__``)."""
+        if self.interaction.fusion is None:
+            self.interaction.fusion = self.supported_fusions[0]
+        if self.interaction.fusion not in self.supported_fusions:
+            raise ValueError(
+                f"{self.type} supports interaction.fusion in {list(self.supported_fusions)}, got "
+                f"{self.interaction.fusion!r}"
+            )
+        self.interaction.validate(self.horizon)
 
     @property
     def window(self) -> ChunkWindow:
@@ -163,8 +177,8 @@ class InteractionPolicyMixin:
         self.interaction.record(actions, poses)
         return actions
 
-    def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        action = super().select_action(batch, noise=noise)
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        action = super().select_action(batch, **kwargs)
         self.current_pose = self.interaction.pop_pose()
         return action
 

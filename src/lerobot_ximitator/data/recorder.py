@@ -6,7 +6,8 @@ the same point clouds, images and states at evaluation time. Features:
 
 * ``observation.point_cloud``  float32 (P, 3) xyz or (P, 6) xyz+rgb, world frame
 * ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp_fingers / hand_fingers, 4-d hand_gripper)
-* ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``)
+* ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``); with
+  ``--obs.cameras=[corner2,gripperPOV]`` instead one ``observation.images.<camera>`` per listed camera
 * ``observation.object_pose``  float32 (9n,) ground-truth target poses, names from ``pose_feature_names``
 * ``action``                   float32 (4,)  the (clipped) command sent at this frame
 * ``task``                     the task's language description
@@ -30,6 +31,7 @@ Example::
     lerobot-ximitator-record --task=assembly-v3 --num_episodes=10 --seed=0 \\
         --dataset.repo_id=local/mw_assembly --dataset.root=data/mw_assembly
     lerobot-ximitator-record --task=reach-v3 --obs.preset=dp3 ...   # DP3's camera, crop and state
+    lerobot-ximitator-record --task=reach-v3 --obs.cameras='[corner2,gripperPOV]' ...  # two RGB views
 """
 
 import os
@@ -62,6 +64,15 @@ from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
 SIDECAR = OBSERVATION_SIDECAR
+IMAGE = "observation.image"
+"""The one image of a recording without ``--obs.cameras`` (LeRobot's ``OBS_IMAGE``)."""
+IMAGES = "observation.images"
+"""Prefix of the per-camera images with ``--obs.cameras`` (LeRobot's ``OBS_IMAGES``)."""
+
+
+def image_keys(obs: ObservationConfig) -> list[str]:
+    """Dataset keys of the images: ``observation.images.<camera>`` per camera, or ``observation.image``."""
+    return [f"{IMAGES}.{cam}" for cam in obs.cameras] if obs.cameras else [IMAGE]
 
 
 @dataclass
@@ -73,7 +84,7 @@ class RecordDatasetConfig:
         root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``. Must not exist or be empty
             (unless ``--overwrite=true``).
         image_mode: ``video`` (mp4, LeRobot's default), ``image`` (PNG per frame) or ``none`` (no
-            ``observation.image`` feature, fastest).
+            ``observation.image`` / ``observation.images.*`` feature, fastest).
         vcodec: video codec for ``image_mode=video`` (LeRobot's default ``libsvtav1``; ``h264`` also works).
         streaming_encoding: encode video while recording instead of from PNGs at each episode's end.
         image_writer_threads: threads writing PNG frames in the background (0: synchronous).
@@ -100,8 +111,9 @@ class RecordConfig:
         episode_length: step cap per attempt; None = the task's default (same as the eval env's).
         steps_after_success: frames still recorded after the first successful step.
         obs: observation settings (``--obs.preset=default|dp3|dp3_exact`` plus single-field overrides such
-            as ``--obs.num_points=1024``); evaluate with the same ``--env.obs.*``. The sidecar stores the
-            resolved values (``"obs"``) and the preset name (``"obs_preset"``).
+            as ``--obs.num_points=1024`` or ``--obs.cameras='[corner2,gripperPOV]'``); evaluate with the
+            same ``--env.obs.*``. The sidecar stores the resolved values (``"obs"``, ``cameras`` included)
+            and the preset name (``"obs_preset"``).
         dataset: output settings.
         push_to_hub: upload after a successful local write.
         private: create the Hub repo private.
@@ -198,17 +210,16 @@ def dataset_features(cfg: RecordConfig, n_objects: int) -> dict[str, dict[str, A
         "action": {"dtype": "float32", "shape": (4,), "names": list(ACTION_NAMES)},
     }
     if cfg.dataset.image_mode != "none":
-        feats["observation.image"] = {
-            "dtype": cfg.dataset.image_mode,
-            "shape": (o.image_height, o.image_width, 3),
-            "names": ["height", "width", "channels"],
-        }
+        for key in image_keys(o):
+            feats[key] = {
+                "dtype": cfg.dataset.image_mode,
+                "shape": (o.image_height, o.image_width, 3),
+                "names": ["height", "width", "channels"],
+            }
     return feats
 
 
-def _frame(
-    obs: dict[str, np.ndarray], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool
-) -> dict:
+def _frame(obs: dict[str, Any], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool) -> dict:
     frame = {
         POINT_CLOUD: obs["point_cloud"],
         "observation.state": obs["agent_pos"],
@@ -217,7 +228,12 @@ def _frame(
         "task": task,
     }
     if with_image:
-        frame["observation.image"] = obs["pixels"]
+        pixels = obs["pixels"]
+        if isinstance(pixels, dict):  # --obs.cameras: {camera: (H, W, 3)}
+            for cam, image in pixels.items():
+                frame[f"{IMAGES}.{cam}"] = image
+        else:
+            frame[IMAGE] = pixels
     return frame
 
 

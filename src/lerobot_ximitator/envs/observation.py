@@ -6,7 +6,8 @@ build the underlying MetaWorld env with :func:`make_metaworld_env`, seed it with
 :func:`reset_metaworld_env`, and turn its state into an observation with
 :meth:`ObservationBuilder.build`:
 
-* ``pixels``      uint8 (H, W, 3): RGB from ``config.camera_name``, upright;
+* ``pixels``      uint8 (H, W, 3): RGB from ``config.camera_name``, upright; with ``config.cameras`` a dict
+  ``{camera: uint8 (H, W, 3)}`` of those cameras instead (each upright; same render size);
 * ``point_cloud`` float32 (P, 3) or (P, 6): world-frame xyz (+ rgb in [0, 1]) from the depth image of the
   same camera and the same render pass, cropped to the box ``config.crop_min/crop_max`` (tested in the crop
   frame, see :class:`~.observation_config.ObservationConfig`) and reduced to P points by farthest point
@@ -45,8 +46,14 @@ from lerobot_ximitator.pose import POSE_DIM, pose9d_from_matrix_np  # noqa: E402
 _NO_MAX_PATH = 10**9
 """MetaWorld raises once ``curr_path_length`` reaches ``max_path_length``; our envs keep their own cap."""
 
-_FLIPPED_CAMERAS = frozenset({"corner2"})
-"""Cameras whose MetaWorld renders are rotated by 180 degrees (flipped on both image axes)."""
+_FLIPPED_CAMERAS = frozenset({"corner", "corner2", "corner3"})
+"""Cameras whose MetaWorld renders are rotated by 180 degrees (flipped on both image axes).
+
+Checked by eye on renders of every camera: the three corner cameras show the table legs above the
+table top and the floor above the robot; ``topview`` (robot at the bottom of the image, the far side of
+the table at the top), ``behindGripper`` (the arm enters from the top) and the hand-mounted
+``gripperPOV`` come out as they are meant to be seen. LeRobot's metaworld env flips ``corner2`` only,
+the one camera it uses."""
 
 _LIVE_BUILDERS: weakref.WeakSet[ObservationBuilder] = weakref.WeakSet()
 _ATEXIT_REGISTERED = False
@@ -323,8 +330,9 @@ class ObservationBuilder:
     """Turns the current state of a MetaWorld env into the observation dict (see module docstring).
 
     One builder per env: it owns one ``mujoco.Renderer`` (created with shadows and multisampling off,
-    ~3x faster on CPU) and renders RGB and depth in a single pass. Creating it sets
-    ``model.vis.quality`` and, if ``config.camera_pos`` is given, ``model.cam_pos`` of the camera.
+    ~3x faster on CPU) and renders RGB and depth of ``camera_name`` in a single pass; each other camera
+    of ``config.cameras`` costs one more RGB pass with the same renderer. Creating it sets
+    ``model.vis.quality`` and, if ``config.camera_pos`` is given, ``model.cam_pos`` of ``camera_name``.
 
     Args:
         env: a raw MetaWorld env from :func:`make_metaworld_env`.
@@ -342,11 +350,9 @@ class ObservationBuilder:
         cfg = self.config
         h, w = cfg.image_height, cfg.image_width
 
-        cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, cfg.camera_name)
-        if cam_id < 0:
-            names = [self.model.camera(i).name for i in range(self.model.ncam)]
-            raise ValueError(f"Camera {cfg.camera_name!r} not in the MuJoCo model; cameras: {names}")
-        self.cam_id = int(cam_id)
+        self.cam_id = self._camera_id(cfg.camera_name, "camera_name")
+        # RGB cameras of the observation (config.cameras; empty: `pixels` is camera_name's image alone).
+        self.image_cameras: dict[str, int] = {name: self._camera_id(name, "cameras") for name in cfg.cameras}
         if cfg.camera_pos:  # [] keeps the model's placement
             self.model.cam_pos[self.cam_id] = np.asarray(cfg.camera_pos, dtype=np.float64)
         # Clipping planes (units of the extent) must be set before the renderer builds its context.
@@ -384,7 +390,17 @@ class ObservationBuilder:
         self._znear = float(self.model.vis.map.znear) * extent
         self._zfar = float(self.model.vis.map.zfar) * extent
         self.timings_ms: dict[str, float] = {}
-        """Wall time of the last :meth:`build`: ``render``, ``points``, ``fps``, ``total`` (ms)."""
+        """Wall time of the last :meth:`build`: ``render``, ``points``, ``fps``, ``total`` (+ ``cameras``) (ms)."""
+
+    def _camera_id(self, name: str, option: str) -> int:
+        cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if cam_id < 0:
+            names = [self.model.camera(i).name for i in range(self.model.ncam)]
+            raise ValueError(
+                f"Camera {name!r} (observation setting {option}) not in the MuJoCo model of {self.task}; "
+                f"cameras: {names}"
+            )
+        return int(cam_id)
 
     # -- sizes -------------------------------------------------------------------------
 
@@ -471,9 +487,31 @@ class ObservationBuilder:
             r.disable_segmentation_rendering()
         return seg[..., 0].reshape(-1), seg[..., 1].reshape(-1)
 
-    def to_upright(self, image: np.ndarray) -> np.ndarray:
-        """Undo the camera's image flip (corner2: both axes); other cameras pass through."""
-        return np.ascontiguousarray(np.flip(image, (0, 1))) if self._flip else image
+    def to_upright(self, image: np.ndarray, camera: str | None = None) -> np.ndarray:
+        """Undo the image flip of ``camera`` (default ``camera_name``; corner cameras: both axes).
+
+        Other cameras pass through.
+        """
+        flip = self._flip if camera is None else camera in _FLIPPED_CAMERAS
+        return np.ascontiguousarray(np.flip(image, (0, 1))) if flip else image
+
+    def render_cameras(self, rgb: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Upright RGB images ``{camera: (H, W, 3) uint8}`` of ``config.cameras``, in that order.
+
+        ``rgb`` is the image of ``camera_name`` from :meth:`render_rgbd` of the same state, reused
+        when ``camera_name`` is listed; every other camera takes one RGB pass of the shared renderer.
+        Call after ``mj_forward`` (:meth:`build` does).
+        """
+        r = self._require_renderer()
+        out: dict[str, np.ndarray] = {}
+        for name, cam_id in self.image_cameras.items():
+            if cam_id == self.cam_id and rgb is not None:
+                image = rgb
+            else:
+                r.update_scene(self.data, camera=cam_id)
+                image = r.render()  # a new array
+            out[name] = self.to_upright(image, name)
+        return out
 
     # -- state and poses ---------------------------------------------------------------
 
@@ -633,12 +671,14 @@ class ObservationBuilder:
         idx = sample_with_reserve(cropped, on_goal, cfg.num_points, cfg.goal_points, cfg.fps_bucket_height)
         return cropped[idx], on_goal[idx]
 
-    def build(self) -> dict[str, np.ndarray]:
+    def build(self) -> dict[str, Any]:
         """The observation of the current state.
 
         Returns:
             ``{"pixels": (H, W, 3) uint8, "point_cloud": (P, 3|6) float32, "agent_pos": (D,) float32,
-            "object_pose": (9n,) float32}``; the arrays are fresh copies.
+            "object_pose": (9n,) float32}``; the arrays are fresh copies. With ``config.cameras``,
+            ``pixels`` is ``{camera: (H, W, 3) uint8}`` (:meth:`render_cameras`); ``timings_ms["render"]``
+            then also counts the extra cameras' passes (``timings_ms["cameras"]``).
         """
         t0 = time.perf_counter()
         # Positions (xpos, site/cam poses) must match qpos: MetaWorld's reset writes object qpos
@@ -647,13 +687,15 @@ class ObservationBuilder:
         mujoco.mj_forward(self.model, self.data)
         self.place_goal_markers()
         rgb, depth = self.render_rgbd()
+        tc = time.perf_counter()
+        pixels = self.render_cameras(rgb) if self.image_cameras else self.to_upright(rgb)
         t1 = time.perf_counter()
         cropped, on_goal = self.crop_and_mark(rgb, depth)
         t2 = time.perf_counter()
         cloud, _ = self.sample(cropped, on_goal)
         t3 = time.perf_counter()
         obs = {
-            "pixels": self.to_upright(rgb),
+            "pixels": pixels,
             "point_cloud": np.ascontiguousarray(cloud, dtype=np.float32),
             "agent_pos": self.agent_pos(),
             "object_pose": self.object_pose(),
@@ -665,6 +707,8 @@ class ObservationBuilder:
             "fps": (t3 - t2) * 1e3,
             "total": (t4 - t0) * 1e3,
         }
+        if self.image_cameras:
+            self.timings_ms["cameras"] = (t1 - tc) * 1e3
         return obs
 
     def close(self) -> None:

@@ -41,6 +41,18 @@ STATE_NAMES: dict[str, list[str]] = {
 }  # fmt: skip
 
 CROP_FRAMES: tuple[str, ...] = ("world", "camera")
+
+METAWORLD_CAMERAS: tuple[str, ...] = (
+    "topview",
+    "corner",
+    "corner2",
+    "corner3",
+    "behindGripper",
+    "gripperPOV",
+)
+"""The cameras of every MetaWorld v3 model (metaworld 3.0.0, all 50 tasks; ``tests/test_cameras.py`` checks
+the real models). ``corner``, ``corner2`` and ``corner3`` render upside down and are turned upright;
+``behindGripper`` and ``gripperPOV`` ride on the hand."""
 IDENTITY_ROTATION: list[float] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 
 
@@ -77,6 +89,8 @@ _DEFAULT_PRESET: dict[str, Any] = {
     "state": "tcp_fingers",
     "goal_points": 0,
     "goal_markers_at_target": False,
+    # No extra RGB cameras: one image (`pixels` -> observation.image) from camera_name.
+    "cameras": [],
 }
 
 _DP3_EXACT_PRESET: dict[str, Any] = {
@@ -128,8 +142,9 @@ class ObservationConfig:
     Attributes:
         preset: name of the base settings, one of :data:`PRESETS` (``default``, ``dp3``, ``dp3_exact``).
         image_height, image_width: size of the RGB image and of the depth image the points come from.
-        camera_name: MuJoCo camera. ``corner2`` images come out rotated by 180 degrees and are flipped
-            back (both axes) before they are returned as ``pixels``.
+        camera_name: MuJoCo camera of the point cloud (its depth image) and, without ``cameras``, of the
+            one RGB image ``pixels``. ``corner``/``corner2``/``corner3`` images come out rotated by 180
+            degrees and are flipped back (both axes) before they are returned.
         camera_pos: world position (m) written to ``model.cam_pos`` of that camera before rendering, or
             ``[]`` to keep the model's (corner2: (1.3, -0.2, 1.1), far away: the table fills a small part
             of the image). ``default``: (0.75, 0.075, 0.7); ``dp3``: DP3's (0.6, 0.295, 0.8).
@@ -169,6 +184,15 @@ class ObservationConfig:
             the object's start). Changes the images of 6 of the 50 tasks (measured at reset and one step,
             seed 1): assembly, disassemble (a small marker at the peg top), door-lock, door-unlock,
             faucet-close (unused marker hidden) and sweep (marker moved from the world origin to the goal).
+        cameras: RGB cameras of the observation, for image policies (multi-view ACT). ``[]`` (every
+            preset; also what None resolves to): one image, ``pixels`` (H, W, 3) from ``camera_name``,
+            recorded as ``observation.image``. Otherwise ``pixels`` is a dict ``{camera: (H, W, 3)}``
+            in this order, each camera upright at ``image_height`` x ``image_width``, recorded as
+            ``observation.images.<camera>``. The point cloud still comes from ``camera_name`` alone
+            (which need not be listed), and ``camera_pos`` moves ``camera_name`` alone (so a listed
+            ``camera_name`` shows the moved view). Names from :data:`METAWORLD_CAMERAS`, no repeats. CLI:
+            ``--obs.cameras='[corner2,gripperPOV]'`` or ``--obs.cameras=corner2,gripperPOV``
+            (a string is split at commas).
     """
 
     preset: str = "default"
@@ -189,6 +213,9 @@ class ObservationConfig:
     state: str | None = None
     goal_points: int | None = None
     goal_markers_at_target: bool | None = None
+    # RGB cameras, one observation.images.<camera> each: [corner2,gripperPOV] or corner2,gripperPOV
+    # (a string is split at commas, as LeRobot's multi-camera envs do). Unset: one observation.image.
+    cameras: list[str] | str | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -205,6 +232,7 @@ class ObservationConfig:
             value = getattr(self, name)
             if isinstance(value, tuple):
                 setattr(self, name, list(value))
+        self.cameras = _camera_list(self.cameras)
         self.validate()
 
     def validate(self) -> None:
@@ -244,6 +272,7 @@ class ObservationConfig:
                 f"goal_points must be in [0, num_points) = [0, {self.num_points}), got {self.goal_points}: "
                 "it is how many of the num_points points are reserved for the goal markers"
             )
+        _check_cameras(self.cameras)
 
     @property
     def point_dim(self) -> int:
@@ -292,6 +321,36 @@ class ObservationConfig:
         if unknown:
             raise ValueError(f"Unknown observation settings {unknown}; known: {sorted(names)}")
         return cls(**values)
+
+
+def _camera_list(value: Any) -> Any:
+    """``cameras`` as given (None, a comma string, a list or tuple) -> a list of stripped names.
+
+    Anything else is returned unchanged, for :func:`_check_cameras` to reject.
+    """
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [name.strip() for name in value.split(",") if name.strip()]
+    if isinstance(value, list | tuple):
+        return [name.strip() if isinstance(name, str) else name for name in value]
+    return value
+
+
+def _check_cameras(cameras: Any) -> None:
+    """ValueError unless ``cameras`` is a list of distinct MetaWorld camera names."""
+    example = "e.g. --obs.cameras='[corner2,gripperPOV]' or --obs.cameras=corner2,gripperPOV"
+    if not isinstance(cameras, list) or not all(isinstance(c, str) for c in cameras):
+        raise ValueError(f"cameras must be a list of camera names ({example}), got {cameras!r}")
+    unknown = [c for c in cameras if c not in METAWORLD_CAMERAS]
+    if unknown:
+        raise ValueError(
+            f"Unknown camera(s) {unknown} in cameras; MetaWorld v3 cameras: {list(METAWORLD_CAMERAS)} "
+            f"({example})"
+        )
+    repeated = sorted({c for c in cameras if cameras.count(c) > 1})
+    if repeated:
+        raise ValueError(f"cameras lists {repeated} more than once; give each camera once, got {cameras}")
 
 
 def _check_rotation(rot: list[float]) -> None:

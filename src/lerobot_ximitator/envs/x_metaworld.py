@@ -3,7 +3,8 @@
 Observation (a dict, batched by the vector env), built by the shared
 :class:`~lerobot_ximitator.envs.observation.ObservationBuilder`:
 
-* ``pixels``      uint8 (H, W, 3)   -> ``observation.image``
+* ``pixels``      uint8 (H, W, 3)   -> ``observation.image``; with ``obs.cameras`` a dict
+  ``{camera: uint8 (H, W, 3)}``      -> ``observation.images.<camera>`` (LeRobot's ``preprocess_observation``)
 * ``point_cloud`` float32 (P, 3|6)  -> ``observation.point_cloud`` (LeRobot's pass-through of extra keys)
 * ``agent_pos``   float32 (D,)      -> ``observation.state``
 
@@ -22,6 +23,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from collections import OrderedDict  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from functools import partial  # noqa: E402
 from typing import Any  # noqa: E402
@@ -49,10 +51,18 @@ OBSERVATION_KEYS = ("pixels", "point_cloud", "agent_pos")
 
 
 def observation_space_for(config: ObservationConfig) -> spaces.Dict:
-    """The observation space of one env for the given settings (no simulator needed)."""
+    """The observation space of one env for the given settings (no simulator needed).
+
+    ``pixels`` is a Box, or with ``config.cameras`` a Dict of one Box per camera, in the order of
+    ``config.cameras`` (an OrderedDict: gymnasium would sort plain dict keys).
+    """
+    image = spaces.Box(0, 255, (config.image_height, config.image_width, 3), dtype=np.uint8)
+    pixels: spaces.Space = image
+    if config.cameras:
+        pixels = spaces.Dict(OrderedDict((name, image) for name in config.cameras))
     return spaces.Dict(
         {
-            "pixels": spaces.Box(0, 255, (config.image_height, config.image_width, 3), dtype=np.uint8),
+            "pixels": pixels,
             "point_cloud": spaces.Box(
                 -np.inf, np.inf, (config.num_points, config.point_dim), dtype=np.float32
             ),
@@ -70,7 +80,8 @@ class XMetaWorldEnv(gym.Env):
             ``ObservationConfig(preset="dp3")``, from the CLI ``--env.obs.preset=dp3``).
         episode_length: step cap; None uses :func:`~.tasks.default_episode_length`.
         terminate_on_success: end the episode at the first successful step (as LeRobot's metaworld env).
-        render_mode: only ``"rgb_array"``; ``render()`` returns the last observation's ``pixels``.
+        render_mode: only ``"rgb_array"``; ``render()`` returns the last observation's ``pixels`` (with
+            ``obs.cameras``, the image of the first camera).
 
     Attributes used by ``lerobot-eval``: ``task``, ``task_description``, ``_max_episode_steps``,
     ``metadata["render_fps"]`` (= :data:`~.tasks.XMETAWORLD_FPS`).
@@ -109,7 +120,7 @@ class XMetaWorldEnv(gym.Env):
         self.raw_obs: np.ndarray | None = None
         self._elapsed = 0
         self._mw_seeded = False
-        self._last_pixels: np.ndarray | None = None
+        self._last_pixels: np.ndarray | dict[str, np.ndarray] | None = None
         self._last_pose: np.ndarray | None = None
 
     # -- lazy construction -------------------------------------------------------------
@@ -122,7 +133,7 @@ class XMetaWorldEnv(gym.Env):
         self.mw_env = make_metaworld_env(self.task)
         self.builder = ObservationBuilder(self.mw_env, self.task, self.obs_config)
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def _observe(self) -> dict[str, Any]:
         full = self.builder.build()
         self._last_pixels = full["pixels"]
         self._last_pose = full.pop("object_pose")
@@ -132,7 +143,7 @@ class XMetaWorldEnv(gym.Env):
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode; with ``seed`` the initial object/goal placement is a function of the seed.
 
         Without a seed, the placement continues the env's random stream (a fresh env draws its stream
@@ -152,7 +163,7 @@ class XMetaWorldEnv(gym.Env):
         obs = self._observe()
         return obs, {"is_success": False, "object_pose": self._last_pose}
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         """Apply one (4,) action in [-1, 1] (clipped); returns the gymnasium 5-tuple."""
         if self.mw_env is None:
             raise RuntimeError("Call reset() before step()")
@@ -170,12 +181,16 @@ class XMetaWorldEnv(gym.Env):
         return obs, float(reward), terminated, truncated, info
 
     def render(self) -> np.ndarray:
-        """RGB frame (H, W, 3) uint8 of the current state (the last observation's ``pixels``)."""
+        """RGB frame (H, W, 3) uint8 of the current state: the last observation's ``pixels``, or with
+        ``obs.cameras`` its first camera's image."""
         if self._last_pixels is None:
             self._ensure_sim()
             self._observe()
         assert self._last_pixels is not None
-        return self._last_pixels.copy()
+        pixels = self._last_pixels
+        if isinstance(pixels, dict):
+            pixels = pixels[self.obs_config.cameras[0]]
+        return pixels.copy()
 
     def close(self) -> None:
         """Free the renderer and the simulator."""

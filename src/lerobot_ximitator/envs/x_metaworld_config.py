@@ -8,6 +8,10 @@ Usage::
     lerobot-eval --policy.path=... --env.type=x_metaworld --env.task=assembly-v3 --eval.batch_size=2
     lerobot-eval ... --env.type=x_metaworld --env.task=hard              # a difficulty group
     lerobot-eval ... --env.type=x_metaworld --env.task=assembly-v3,push-v3 --env.obs.num_points=1024
+    lerobot-eval ... --env.type=x_metaworld --env.obs.cameras='[corner2,gripperPOV]'  # multi-view RGB
+
+With ``--env.obs.cameras`` the images are ``observation.images.<camera>`` (features ``pixels/<camera>``,
+LeRobot's convention for multi-camera envs), otherwise the one image is ``observation.image``.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_IMAGES, OBS_STATE
 
 from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, resolve_tasks
@@ -35,7 +39,8 @@ class XMetaWorldEnvConfig(EnvConfig):
         fps: fixed at MetaWorld's 80 Hz control rate (the recorder's dataset fps); other values raise.
         episode_length: step cap per episode; None = per-task default (200; 300 for bin-picking and
             peg-insert-side, 400 for push-back, whose experts are slower).
-        obs: observation settings, identical to the recorder's ``--obs.*`` (``--env.obs.num_points`` ...).
+        obs: observation settings, identical to the recorder's ``--obs.*`` (``--env.obs.num_points`` ...;
+            ``--env.obs.cameras`` for several RGB cameras).
         terminate_on_success: end an episode at its first successful step.
     """
 
@@ -71,9 +76,21 @@ class XMetaWorldEnvConfig(EnvConfig):
         self.obs.validate()
         o = self.obs
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(o.state_dim,))
-        self.features["pixels"] = PolicyFeature(
-            type=FeatureType.VISUAL, shape=(o.image_height, o.image_width, 3)
+        image = PolicyFeature(type=FeatureType.VISUAL, shape=(o.image_height, o.image_width, 3))
+        # One image ("pixels" -> observation.image), or one per camera, as LeRobot's multi-camera envs:
+        # "pixels/<cam>" -> observation.images.<cam> (preprocess_observation's names for a dict).
+        images = (
+            {f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in o.cameras}
+            if o.cameras
+            else {"pixels": OBS_IMAGE}
         )
+        # Drop the image keys of other settings (a config reloaded from JSON brings the ones it was saved with).
+        for table in (self.features, self.features_map):
+            for key in [k for k in table if (k == "pixels" or k.startswith("pixels/")) and k not in images]:
+                del table[key]
+        for key, policy_key in images.items():
+            self.features[key] = image
+            self.features_map[key] = policy_key
         # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
         self.features["point_cloud"] = PolicyFeature(
             type=FeatureType.STATE, shape=(o.num_points, o.point_dim)

@@ -27,8 +27,8 @@ from lerobot_ximitator.core.validation import check_finite
 from lerobot_ximitator.encoders.pointnet import DP3ObservationEncoder
 from lerobot_ximitator.features import POINT_CLOUD
 from lerobot_ximitator.observation_settings import (
+    adopt_dataset_observation_settings,
     check_observation_settings,
-    read_dataset_observation_settings,
 )
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 
@@ -58,10 +58,7 @@ class DP3Policy(PreTrainedPolicy):
         # weights and needs no second copy.
         self._ema: ParameterEMA | None = None
         # Training: remember how the dataset's observations were made (checked at evaluation).
-        dataset_meta = kwargs.get("dataset_meta")
-        settings = read_dataset_observation_settings(getattr(dataset_meta, "root", None))
-        if settings is not None:
-            config.observation_settings = settings
+        adopt_dataset_observation_settings(config, kwargs.get("dataset_meta"))
         self.reset()
 
     # --- LeRobot API ---------------------------------------------------------------------------

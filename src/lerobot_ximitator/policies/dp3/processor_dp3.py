@@ -8,7 +8,7 @@ import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
-from lerobot_ximitator.processing import make_point_cloud_pre_post_processors
+from lerobot_ximitator.processing import make_pre_post_processors
 
 
 def make_dp3_pre_post_processors(
@@ -17,4 +17,4 @@ def make_dp3_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    return make_point_cloud_pre_post_processors(config, dataset_stats)
+    return make_pre_post_processors(config, dataset_stats)

@@ -34,4 +34,4 @@ class XDP3Config(InteractionConfigMixin, DP3Config):
 
     def __post_init__(self):
         super().__post_init__()
-        self.interaction.validate(self.horizon)
+        self.validate_interaction()

@@ -68,5 +68,7 @@ class XDP3Policy(InteractionPolicyMixin, DP3Policy):
         actions = self.action_head.sample(
             self.interaction.action_condition(f_vis, past_poses, has_past), noise=noise
         )
-        poses = self.interaction.pose_head.sample(self.interaction.pose_condition(f_vis, past_actions, has_past))
+        poses = self.interaction.pose_head.sample(
+            self.interaction.pose_condition(f_vis, past_actions, has_past)
+        )
         return actions, poses

@@ -9,7 +9,7 @@ from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
-from lerobot_ximitator.processing import make_point_cloud_pre_post_processors
+from lerobot_ximitator.processing import make_pre_post_processors
 
 
 def make_x_dp3_pre_post_processors(
@@ -21,6 +21,4 @@ def make_x_dp3_pre_post_processors(
     # The pose feature is filled in by validate_features(); run it here too, so the processors can be
     # built before the policy (LeRobot builds them in either order). It is idempotent.
     config.validate_features()
-    return make_point_cloud_pre_post_processors(
-        config, dataset_stats, target_features={OBJECT_POSE: config.pose_feature}
-    )
+    return make_pre_post_processors(config, dataset_stats, target_features={OBJECT_POSE: config.pose_feature})

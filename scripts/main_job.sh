@@ -5,10 +5,12 @@
 #   3. train x_dp3 (lerobot-train --policy.type=x_dp3),
 #   4. evaluate it (lerobot-eval --env.type=x_metaworld), with eval videos,
 #   5. pose diagnostics: per-step pose error curves vs the simulator's ground truth.
-# Knobs (environment variables): POLICY (x_dp3 or dp3), TASK, EPISODES, STEPS, BATCH, EVAL_EPISODES, OUT,
-# OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or dp3_exact; see
-# docs/metaworld.md). The defaults are sized for 2 CPU cores (see README, "Main job", for the time and result);
-# the measured results use OBS_PRESET=default.
+# Knobs (environment variables): POLICY (x_dp3, dp3, x_act or LeRobot's act), TASK, EPISODES, STEPS, BATCH,
+# EVAL_EPISODES, OUT, OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or
+# dp3_exact; see docs/metaworld.md). The defaults are sized for 2 CPU cores (see README, "Main job", for the
+# time and result); the measured results use OBS_PRESET=default.
+# x_act / act record CAMERAS (video) at IMAGE x IMAGE pixels and train at ACT_ARGS: the CPU-sized ACT, the
+# paper's chunking (H 48, K 8), lr 1e-4, and no ImageNet download (pretrained_backbone_weights=null).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,6 +22,24 @@ BATCH=${BATCH:-32}
 EVAL_EPISODES=${EVAL_EPISODES:-10}
 OBS_PRESET=${OBS_PRESET:-default}
 OUT=${OUT:-outputs/main_job/${TASK}_${POLICY}}
+CAMERAS=${CAMERAS:-[corner2,gripperPOV]}
+IMAGE=${IMAGE:-64}
+ACT_ARGS=(--policy.pretrained_backbone_weights=null --policy.dim_model=256 --policy.dim_feedforward=1024
+  --policy.n_encoder_layers=2 --policy.n_vae_encoder_layers=2 --policy.chunk_size=48 --policy.n_action_steps=8
+  --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4)
+
+case "$POLICY" in
+  x_dp3|dp3)
+    # DP3 uses no camera image: record without one (faster to record and to load); eval still renders videos.
+    OBS_ARGS=(--obs.preset="$OBS_PRESET"); IMAGE_MODE=none
+    POLICY_ARGS=(--policy.scheduler_warmup_steps=200) ;;
+  x_act|act)
+    OBS_ARGS=(--obs.preset="$OBS_PRESET" --obs.cameras="$CAMERAS" --obs.image_height="$IMAGE" --obs.image_width="$IMAGE")
+    IMAGE_MODE=video
+    POLICY_ARGS=("${ACT_ARGS[@]}") ;;
+  *) echo "POLICY must be x_dp3, dp3, x_act or act, got '$POLICY'" >&2; exit 2 ;;
+esac
+ENV_OBS_ARGS=("${OBS_ARGS[@]/--obs./--env.obs.}")
 
 bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
@@ -27,32 +47,31 @@ BIN=.venv/bin
 start=$(date +%s)
 mkdir -p "$OUT"
 
-echo "== 1/4 recording $EPISODES demos of $TASK (observation preset $OBS_PRESET)"
-# DP3 uses no camera image: record without one (faster to record and to load); eval still renders videos.
-$BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0 --obs.preset="$OBS_PRESET" \
+echo "== 1/4 recording $EPISODES demos of $TASK (${OBS_ARGS[*]})"
+$BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0 "${OBS_ARGS[@]}" \
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
-  --dataset.image_mode=none --overwrite=true
+  --dataset.image_mode="$IMAGE_MODE" --overwrite=true
 
 echo "== 2/4 training $POLICY for $STEPS steps (batch $BATCH)"
 rm -rf "$OUT/train"
 $BIN/lerobot-train --policy.type="$POLICY" \
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
   --output_dir="$OUT/train" --steps="$STEPS" --batch_size="$BATCH" --save_freq="$STEPS" \
-  --log_freq=100 --num_workers=0 --policy.scheduler_warmup_steps=200 \
+  --log_freq=100 --num_workers=0 "${POLICY_ARGS[@]}" \
   --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
 echo "== 3/4 evaluating with lerobot-eval ($EVAL_EPISODES episodes)"
 rm -rf "$OUT/eval"
 $BIN/lerobot-eval --policy.path="$CKPT" --policy.device=cpu \
-  --env.type=x_metaworld --env.task="$TASK" --env.obs.preset="$OBS_PRESET" \
+  --env.type=x_metaworld --env.task="$TASK" "${ENV_OBS_ARGS[@]}" \
   --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=5 --output_dir="$OUT/eval"
 
 rm -rf "$OUT/pose"
-if [ "$POLICY" != "dp3" ]; then
+if [ "${POLICY#x_}" != "$POLICY" ]; then
   echo "== 4/4 pose diagnostics (2 episodes)"
   $BIN/lerobot-ximitator-pose-eval --policy.path="$CKPT" --policy.device=cpu \
-    --env.type=x_metaworld --env.task="$TASK" --env.obs.preset="$OBS_PRESET" \
+    --env.type=x_metaworld --env.task="$TASK" "${ENV_OBS_ARGS[@]}" \
     --eval.n_episodes=2 --eval.batch_size=2 --output_dir="$OUT/pose"
 fi
 

@@ -39,7 +39,9 @@ def test_add_fusion_degrades_to_f_vis_without_past():
 
 
 def test_no_past_conditions_do_not_depend_on_the_chunks():
-    inter = PoseActionInteraction(InteractionConfig(fusion="add", n_cond_steps=4), action_dim=4, pose_dim=9, feature_dim=32, horizon=16)
+    inter = PoseActionInteraction(
+        InteractionConfig(fusion="add", n_cond_steps=4), action_dim=4, pose_dim=9, feature_dim=32, horizon=16
+    )
     f_vis = torch.randn(2, 32)
     no_past = torch.zeros(2, dtype=torch.bool)
     a1, p1 = inter.conditions(f_vis, torch.randn(2, 4, 4), torch.randn(2, 4, 9), no_past)
@@ -51,7 +53,9 @@ def test_no_past_conditions_do_not_depend_on_the_chunks():
 
 
 def test_condition_noise_has_configured_std_per_part():
-    cfg = InteractionConfig(fusion="add", action_noise_std=0.05, translation_noise_std=0.2, rotation_noise_std=0.1)
+    cfg = InteractionConfig(
+        fusion="add", action_noise_std=0.05, translation_noise_std=0.2, rotation_noise_std=0.1
+    )
     std = pose_noise_std(18, 0.2, 0.1)
     assert torch.allclose(std, torch.tensor(([0.2] * 3 + [0.1] * 6) * 2))
     inter = PoseActionInteraction(cfg, 4, 18, 16, 16)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import pytest
 import torch
 from common import CAMERAS, make_x_act, make_x_act_config, x_act_env_obs, x_act_train_batch
@@ -139,7 +141,7 @@ def test_save_and_load_give_identical_actions(tmp_path):
     policy = make_x_act().eval()
     policy.save_pretrained(tmp_path)
     loaded = type(policy).from_pretrained(tmp_path).eval()
-    assert loaded.config.interaction == policy.config.interaction
+    assert asdict(loaded.config.interaction) == asdict(policy.config.interaction)
     for p in (policy, loaded):
         p.reset()
     for t in range(10):
@@ -253,6 +255,8 @@ def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():
     pose = torch.tensor([[0.5, -0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]])
     batch = {**x_act_env_obs(1), "observation.object_pose": pose, "action": torch.zeros(1, 4)}
     out = pre(batch)
-    torch.testing.assert_close(out["observation.object_pose"], torch.tensor([[1.0, -1.0, 0, 1, 0, 0, 0, 1, 0]]))
+    torch.testing.assert_close(
+        out["observation.object_pose"], torch.tensor([[1.0, -1.0, 0, 1, 0, 0, 0, 1, 0]])
+    )
     torch.testing.assert_close(out["observation.state"], (batch["observation.state"] - 7.0) / (3.0 + 1e-8))
     torch.testing.assert_close(unnormalize_pose(pre, out["observation.object_pose"]), pose)

@@ -49,7 +49,10 @@ class InteractionConfig:
         projector_num_layers: number of Linear layers of the "add" phi MLP (the paper's X-DP3 uses 3).
         condition_self_attention_layers: self-attention layers over the N condition tokens ("concat").
         condition_cross_attention_layers: cross-attention layers from the condition tokens to the
-            visual tokens ("concat"). Width, heads, feed-forward size and dropout are the base's.
+            visual tokens ("concat"). Width, heads and dropout are the base's.
+        condition_dim_feedforward: feed-forward width of those layers ("concat"); None = the base's
+            d_model. (ACT's own FFN width, 4x d_model and more, would make X-ACT 1.3x ACT's parameters
+            for N = 8 tokens; d_model keeps it at about 1.2x: benchmarks/results/x_act_vs_act.txt.)
     """
 
     n_cond_steps: int = 8
@@ -62,6 +65,7 @@ class InteractionConfig:
     projector_num_layers: int = 3
     condition_self_attention_layers: int = 1
     condition_cross_attention_layers: int = 1
+    condition_dim_feedforward: int | None = None
     pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
 
     def validate(self, horizon: int) -> None:
@@ -79,6 +83,10 @@ class InteractionConfig:
         for name in ("projector_num_layers", "condition_cross_attention_layers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"interaction.{name} must be >= 1, got {getattr(self, name)}")
+        if self.condition_dim_feedforward is not None and self.condition_dim_feedforward < 1:
+            raise ValueError(
+                f"interaction.condition_dim_feedforward must be >= 1 or None, got {self.condition_dim_feedforward}"
+            )
         if self.condition_self_attention_layers < 0:
             raise ValueError(
                 "interaction.condition_self_attention_layers must be >= 0, got "
@@ -157,7 +165,7 @@ class PoseActionInteraction(nn.Module):
         feature_dim: size of F_vis: the base policy's global condition ("add"), or its token width
             d_model ("concat").
         horizon: H, length of the predicted pose chunk (same as the action chunk).
-        n_heads, dim_feedforward, dropout: the base transformer's sizes, used by "concat".
+        n_heads, dropout: the base transformer's attention heads and dropout, used by "concat".
     """
 
     def __init__(
@@ -168,7 +176,6 @@ class PoseActionInteraction(nn.Module):
         feature_dim: int,
         horizon: int,
         n_heads: int | None = None,
-        dim_feedforward: int | None = None,
         dropout: float = 0.0,
     ):
         super().__init__()
@@ -182,17 +189,15 @@ class PoseActionInteraction(nn.Module):
                 n, action_dim, pose_dim, feature_dim, config.projector_hidden_dim, config.projector_num_layers
             )
         elif config.fusion == "concat":
-            if n_heads is None or dim_feedforward is None:
-                raise ValueError(
-                    f"fusion {config.fusion!r} needs the base transformer's n_heads and dim_feedforward"
-                )
+            if n_heads is None:
+                raise ValueError(f"fusion {config.fusion!r} needs the base transformer's n_heads")
             self.cond = ConcatCond(
                 n,
                 action_dim,
                 pose_dim,
                 feature_dim,
                 n_heads,
-                dim_feedforward,
+                config.condition_dim_feedforward or feature_dim,
                 dropout,
                 config.condition_self_attention_layers,
                 config.condition_cross_attention_layers,

@@ -1,7 +1,8 @@
-"""Per-feature time windows and fast column reads for LeRobot 0.6.1's data loader.
+"""Per-feature time windows, fast column reads and a decoded-frame cache for LeRobot 0.6.1's data loader.
 
-This is the one place that adapts LeRobot internals. Both adaptations act only on datasets that
-``lerobot.datasets.factory`` builds for one of this package's policy configs; every other dataset
+This is the one place that adapts LeRobot internals. The adaptations act only on datasets that
+``lerobot.datasets.factory`` builds for a policy config that asks for them (this package's configs;
+the frame cache only for configs with ``cache_decoded_frames=True``); every other dataset
 (``--policy.type=act``/``diffusion``/..., or a ``LeRobotDataset`` made by user code) is LeRobot's own,
 untouched.
 
@@ -24,9 +25,18 @@ untouched.
    to the cached one only when the windows carry the mark. ``LeRobotDataset``, ``DatasetReader`` and
    ``lerobot.datasets.lerobot_dataset`` are not modified.
 
-:func:`check_lerobot_compatibility` fails loudly when a LeRobot upgrade moves or changes what either
+3. **Decoded-frame cache** (:class:`~lerobot_ximitator.data.frame_cache.FrameCachedDatasetReader`, see
+   that module), opt-in: for a config whose ``cache_decoded_frames`` attribute is True
+   (:func:`wants_frame_cache`; any config class, so that a stock ``act`` config with the attribute
+   added can be benchmarked on equal terms; this package's configs declare it as a field, default
+   False), the :class:`FastReadWindows` mark also carries ``decoded_frames=True`` and
+   :func:`make_lerobot_dataset` switches the reader to one that decodes every frame of the episodes
+   in use once per process and serves ``_query_videos`` from memory. Column reads and the frame cache
+   are independent flags on the mark (:class:`CachedDatasetReader` does both).
+
+:func:`check_lerobot_compatibility` fails loudly when a LeRobot upgrade moves or changes what an
 adaptation relies on; the test suite calls it. ``LEROBOT_XIMITATOR_FAST_READS=0`` turns the fast
-reads off (the windows stay).
+reads and the frame cache off (the windows stay).
 """
 
 from __future__ import annotations
@@ -45,6 +55,12 @@ import torch
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_ximitator.data.frame_cache import (
+    FrameCachedDatasetReader,
+    check_frame_cache_compatibility,
+    state_without_caches,
+)
+
 logger = logging.getLogger(__name__)
 
 # Captured at import, before install() replaces the factory's names, so that the wrappers (and the
@@ -54,7 +70,7 @@ _ORIGINAL_DATASET = lerobot_dataset_factory.LeRobotDataset
 _MARK = "_ximitator_windows"
 
 FAST_READS_ENV = "LEROBOT_XIMITATOR_FAST_READS"
-"""Environment variable: ``0`` keeps LeRobot's own reader for every dataset."""
+"""Environment variable: ``0`` keeps LeRobot's own reader for every dataset (no column or frame cache)."""
 
 MAX_BYTES_ENV = "LEROBOT_XIMITATOR_FAST_READS_MAX_BYTES"
 """Environment variable: overrides :data:`MAX_CACHED_BYTES` (an integer number of bytes)."""
@@ -92,13 +108,36 @@ def wants_fast_reads(cfg: Any) -> bool:
     return any(klass.__module__.startswith("lerobot_ximitator.") for klass in type(cfg).__mro__)
 
 
+def wants_frame_cache(cfg: Any) -> bool:
+    """Whether datasets made for this policy config should cache decoded video frames in memory.
+
+    Opt-in only, for any config class: ``getattr(cfg, "cache_decoded_frames", False)``. This package's
+    image policies declare the field (``--policy.cache_decoded_frames=true``); LeRobot's configs do not
+    have it, so they are never affected unless user code adds the attribute (e.g. to benchmark stock
+    ``act`` with the same cache).
+    """
+    return bool(getattr(cfg, "cache_decoded_frames", False))
+
+
 class FastReadWindows(dict):
     """``delta_timestamps`` (feature key -> offsets in seconds) resolved for a config that wants fast reads.
 
     A plain ``dict`` to LeRobot; the type is the mark :func:`make_lerobot_dataset` looks for. It carries
     the decision from ``resolve_delta_timestamps`` (which sees the config) to the dataset constructor
-    (which does not), with no global state.
+    (which does not), with no global state: ``column_reads`` (:func:`wants_fast_reads`) and
+    ``decoded_frames`` (:func:`wants_frame_cache`) say which caches the dataset's reader gets. The
+    flags are instance attributes, so they survive pickling and copying with the dict.
     """
+
+    column_reads: bool = True
+    decoded_frames: bool = False
+
+    @classmethod
+    def marked(cls, windows: dict, *, column_reads: bool, decoded_frames: bool) -> FastReadWindows:
+        marked = cls(windows)
+        marked.column_reads = column_reads
+        marked.decoded_frames = decoded_frames
+        return marked
 
 
 # --------------------------------------------------------------------------------------------
@@ -109,8 +148,8 @@ class FastReadWindows(dict):
 def resolve_delta_timestamps(cfg: Any, ds_meta: Any) -> dict[str, list] | None:
     """LeRobot's resolution, then the config's per-key overrides for keys the dataset has.
 
-    Returns a :class:`FastReadWindows` when ``cfg`` wants fast reads, else what LeRobot would return
-    (a ``dict`` or None).
+    Returns a :class:`FastReadWindows` when ``cfg`` wants fast reads or the frame cache, else what
+    LeRobot would return (a ``dict`` or None). A config without any window (None) cannot carry the mark.
     """
     delta_timestamps = _ORIGINAL_RESOLVE(cfg, ds_meta)
     overrides = getattr(cfg, "delta_indices_overrides", None)
@@ -120,8 +159,11 @@ def resolve_delta_timestamps(cfg: Any, ds_meta: Any) -> dict[str, list] | None:
             if key in ds_meta.features:
                 delta_timestamps[key] = [i / ds_meta.fps for i in indices]
         delta_timestamps = delta_timestamps or None
-    if delta_timestamps and wants_fast_reads(cfg):
-        return FastReadWindows(delta_timestamps)
+    column_reads, decoded_frames = wants_fast_reads(cfg), wants_frame_cache(cfg)
+    if delta_timestamps and (column_reads or decoded_frames):
+        return FastReadWindows.marked(
+            delta_timestamps, column_reads=column_reads, decoded_frames=decoded_frames
+        )
     return delta_timestamps
 
 
@@ -130,30 +172,38 @@ def make_lerobot_dataset(*args: Any, **kwargs: Any) -> LeRobotDataset:
 
     Installed under the name ``LeRobotDataset`` in ``lerobot.datasets.factory`` only. The object
     returned is always a plain ``LeRobotDataset``; for windows that are not :class:`FastReadWindows`
-    (every non-ximitator config) it is exactly what LeRobot builds.
+    (every non-ximitator config without ``cache_decoded_frames``) it is exactly what LeRobot builds.
     """
     dataset = _ORIGINAL_DATASET(*args, **kwargs)
-    if isinstance(dataset.delta_timestamps, FastReadWindows) and fast_reads_enabled():
-        accelerate(dataset)
+    mark = dataset.delta_timestamps
+    if isinstance(mark, FastReadWindows) and fast_reads_enabled():
+        accelerate(dataset, columns=mark.column_reads, frames=mark.decoded_frames)
     return dataset
 
 
 make_lerobot_dataset.__wrapped__ = _ORIGINAL_DATASET  # type: ignore[attr-defined]
 
 
-def accelerate(dataset: Any) -> None:
-    """Switch a loaded LeRobotDataset (or each one of a MultiLeRobotDataset) to the cached reader.
+def accelerate(dataset: Any, *, columns: bool = True, frames: bool = False) -> None:
+    """Switch a loaded LeRobotDataset (or each one of a MultiLeRobotDataset) to a cached reader.
 
-    What :func:`make_lerobot_dataset` does for X- configs; call it yourself to opt a dataset you built
-    directly in (e.g. a benchmark). Readers that are not exactly LeRobot's ``DatasetReader`` are left
-    alone.
+    ``columns``: fast numeric column reads (:class:`ColumnCachedDatasetReader`); ``frames``: the
+    decoded-frame cache (:class:`~lerobot_ximitator.data.frame_cache.FrameCachedDatasetReader`, only
+    for datasets with video keys); both: :class:`CachedDatasetReader`. What :func:`make_lerobot_dataset`
+    does for the configs that ask; call it yourself to opt a dataset you built directly in (e.g. a
+    benchmark). A reader already switched keeps what it has and gains what is asked; readers that are
+    neither LeRobot's ``DatasetReader`` nor one of these are left alone.
     """
     for ds in getattr(dataset, "_datasets", [dataset]):
         reader = getattr(ds, "reader", None)
-        if type(reader) is DatasetReader:
+        has = _READER_FLAGS.get(type(reader))
+        if has is None:
+            continue
+        want = (has[0] or columns, has[1] or (frames and bool(reader._meta.video_keys)))
+        if want != has:
             # The instance keeps all its state (hf_dataset, index mapping, delta indices, transforms);
-            # only _query_hf_dataset changes, and the cache is built lazily on the first read.
-            reader.__class__ = ColumnCachedDatasetReader
+            # only _query_hf_dataset / _query_videos change, and the caches are built lazily.
+            reader.__class__ = _READER_CLASSES[want]
 
 
 # --------------------------------------------------------------------------------------------
@@ -321,9 +371,24 @@ class ColumnCachedDatasetReader(DatasetReader):
         # DataLoader workers started with spawn/forkserver (lerobot-train's default) get a pickled
         # copy of the dataset; shipping the cache would copy every column into shared memory. Each
         # worker rebuilds it on its first reads instead (once, with persistent workers).
-        state = self.__dict__.copy()
-        state.pop("_column_cache", None)
-        return state
+        return state_without_caches(self)
+
+
+class CachedDatasetReader(ColumnCachedDatasetReader, FrameCachedDatasetReader):
+    """Both caches: numeric columns (:class:`ColumnCachedDatasetReader`) and decoded video frames."""
+
+    def __getstate__(self) -> dict:
+        return state_without_caches(self)
+
+
+_READER_CLASSES: dict[tuple[bool, bool], type[DatasetReader]] = {
+    (False, False): DatasetReader,
+    (True, False): ColumnCachedDatasetReader,
+    (False, True): FrameCachedDatasetReader,
+    (True, True): CachedDatasetReader,
+}
+"""(column reads, frame cache) -> reader class."""
+_READER_FLAGS = {klass: flags for flags, klass in _READER_CLASSES.items()}
 
 
 # --------------------------------------------------------------------------------------------
@@ -370,6 +435,7 @@ def check_lerobot_compatibility() -> None:
     for attribute in ("self.hf_dataset", "self._absolute_to_relative_idx", "self._meta"):
         if attribute not in reader_source:
             fail(f"DatasetReader no longer has {attribute}")
+    check_frame_cache_compatibility(fail)
 
 
 @functools.cache

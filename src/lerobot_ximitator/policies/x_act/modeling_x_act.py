@@ -179,7 +179,6 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
             config.dim_model,
             config.horizon,
             n_heads=config.n_heads,
-            dim_feedforward=config.dim_feedforward,
             dropout=config.dropout,
         )
         adopt_dataset_observation_settings(config, kwargs.get("dataset_meta"))

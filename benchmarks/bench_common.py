@@ -64,3 +64,40 @@ def interleaved_times(fns: dict[str, Callable[[], object]], repeats: int) -> dic
             fns[name]()
             times[name].append(time.perf_counter() - t0)
     return times
+
+
+def loader_pass(
+    dataset: torch.utils.data.Dataset, batch_size: int, num_batches: int, seed: int
+) -> Callable[[], None]:
+    """One pass over ``num_batches`` shuffled batches of a 0-worker DataLoader (the same seeded order every pass)."""
+
+    def load() -> None:
+        loader = torch.utils.data.DataLoader(
+            dataset,
+            batch_size=batch_size,
+            shuffle=True,
+            num_workers=0,
+            generator=torch.Generator().manual_seed(seed),
+        )
+        it = iter(loader)
+        for _ in range(num_batches):
+            next(it)
+
+    return load
+
+
+def verdict(ratio: float, goal: float) -> str:
+    """PASS, or MISS with how far over the goal."""
+    return "PASS" if ratio <= goal else f"MISS (+{(ratio / goal - 1) * 100:.1f}% over goal)"
+
+
+def render_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    """Aligned text lines: first column left-aligned, the last as is, the others right-aligned."""
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    return [
+        "  ".join(
+            c.ljust(w) if i == 0 else c.rjust(w) if i < len(header) - 1 else c
+            for i, (c, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in [header, *rows]
+    ]

@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
-from bench_common import command, interleaved_times, loadavg, machine  # noqa: E402
+from bench_common import command, interleaved_times, loadavg, loader_pass, machine, render_table, verdict  # noqa: E402
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from tiny_dataset import make_tiny_dataset  # noqa: E402
@@ -178,24 +178,6 @@ def interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int)
     return {name: Timing(statistics.median(ts), min(ts)) for name, ts in times.items()}
 
 
-def make_load_pass(ds: LeRobotDataset, num_batches: int) -> Callable[[], None]:
-    """One pass over ``num_batches`` shuffled batches (the same seeded order every pass)."""
-
-    def load() -> None:
-        loader = torch.utils.data.DataLoader(
-            ds,
-            batch_size=DATA_BATCH,
-            shuffle=True,
-            num_workers=0,
-            generator=torch.Generator().manual_seed(SEED),
-        )
-        it = iter(loader)
-        for _ in range(num_batches):
-            next(it)
-
-    return load
-
-
 def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repeats: int) -> tuple[dict, dict]:
     meta = LeRobotDataset("local/tiny", root=root).meta
     deltas = {name: lerobot_factory.resolve_delta_timestamps(cfg, meta) for name, cfg in cfgs.items()}
@@ -211,7 +193,9 @@ def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repea
         for ds in datasets.values():
             windows.accelerate(ds)
     num_batches = min(num_batches, len(datasets["dp3"]) // DATA_BATCH)
-    med = interleaved({n: make_load_pass(ds, num_batches) for n, ds in datasets.items()}, repeats, warmup=1)
+    med = interleaved(
+        {n: loader_pass(ds, DATA_BATCH, num_batches, SEED) for n, ds in datasets.items()}, repeats, warmup=1
+    )
     windows_used = {n: {k: len(v) for k, v in dt.items()} for n, dt in deltas.items()}
     reader = type(getattr(datasets["dp3"], "reader", None)).__name__  # LeRobot's DatasetReader or ours
     return {n: t * (1 / num_batches) for n, t in med.items()}, {
@@ -228,10 +212,6 @@ def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repea
 
 def count(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
-
-
-def verdict(ratio: float, goal: float) -> str:
-    return "PASS" if ratio <= goal else f"MISS (+{(ratio / goal - 1) * 100:.1f}% over goal)"
 
 
 def main() -> None:
@@ -327,7 +307,6 @@ def main() -> None:
         "{:.1f}",
     )
 
-    widths = [max(len(r[i]) for r in [HEADER, *rows]) for i in range(len(HEADER))]
     lines = [
         "X-DP3 vs DP3 (same dimensions, one process, cpu)",
         f"command: {command()}",
@@ -341,13 +320,7 @@ def main() -> None:
         f"data {reps['data']} passes of {info['num_batches']} batches (+1) over {episodes}x{ep_len} frames; medians, interleaved",
         "",
     ]
-    for r in [HEADER, *rows]:
-        lines.append(
-            "  ".join(
-                c.ljust(w) if i == 0 else c.rjust(w) if i < len(HEADER) - 1 else c
-                for i, (c, w) in enumerate(zip(r, widths, strict=True))
-            ).rstrip()
-        )
+    lines += render_table(HEADER, rows)
     lines += [
         "",
         breakdown,

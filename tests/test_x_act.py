@@ -217,7 +217,7 @@ def test_cpu_preset_fills_only_the_sizes_left_at_their_defaults():
     ("policy_type", "args", "fusion"),
     [
         ("x_act", ["--interaction.n_cond_steps=4"], "concat"),
-        ("x_act", ["--interaction.pose_head.num_inference_steps=2"], "concat"),
+        ("x_act", ["--interaction.pose_head.down_dims=[64,128]"], "concat"),
         ("x_dp3", ["--interaction.pose_head.num_inference_steps=2"], "add"),
     ],
 )
@@ -233,6 +233,8 @@ def test_a_nested_option_on_the_command_line_keeps_the_other_defaults(policy_typ
     light = PoseHeadConfig()
     assert cfg.interaction.pose_head.down_dims == light.down_dims == (64, 128)
     assert cfg.interaction.pose_head.diffusion_step_embed_dim == light.diffusion_step_embed_dim
+    if policy_type == "x_act":  # x_act's own pose-head default survives a sibling option
+        assert cfg.interaction.pose_head.num_inference_steps == 3
 
 
 def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():

@@ -23,7 +23,7 @@ from torch import Tensor
 
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
 from lerobot_ximitator.core.ema import ParameterEMA, lerobot_train_is_resuming, training_state_file
-from lerobot_ximitator.core.validation import check_finite
+from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.encoders.pointnet import DP3ObservationEncoder
 from lerobot_ximitator.features import POINT_CLOUD
 from lerobot_ximitator.observation_settings import (
@@ -165,21 +165,17 @@ class DP3Policy(PreTrainedPolicy):
 
     def _check_observation(self, batch: dict[str, Tensor]) -> None:
         """Fail clearly when the env does not give what the checkpoint was trained on."""
-        for key, feature in (
-            (POINT_CLOUD, self.config.input_features[POINT_CLOUD]),
-            (OBS_STATE, self.config.robot_state_feature),
-        ):
-            if key not in batch:
-                raise KeyError(
-                    f"{self.name} needs '{key}' in the observation (got {sorted(batch)}); use an env that provides "
-                    "it, e.g. --env.type=x_metaworld"
-                )
-            if tuple(batch[key].shape[1:]) != tuple(feature.shape):
-                raise ValueError(
-                    f"'{key}' has shape {tuple(batch[key].shape[1:])} per row but this checkpoint was trained on "
-                    f"{tuple(feature.shape)}: configure the env to match (e.g. --env.num_points)"
-                )
-        check_finite(batch, (POINT_CLOUD, OBS_STATE))
+        features = {
+            POINT_CLOUD: self.config.input_features[POINT_CLOUD],
+            OBS_STATE: self.config.robot_state_feature,
+        }
+        check_observation(
+            self.name,
+            features,
+            batch,
+            missing_hint="Use an env that provides it, e.g. --env.type=x_metaworld",
+            shape_hint="configure the env to match (e.g. --env.obs.num_points)",
+        )
         if not self._settings_checked:
             check_observation_settings(
                 self.config.observation_settings, batch, self.config.check_observation_settings

@@ -9,6 +9,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import PolicyFeature
 from lerobot.policies.act.configuration_act import ACTConfig
 
+from lerobot_ximitator.core.diffusion_head import PoseHeadConfig
 from lerobot_ximitator.core.interaction import InteractionConfig
 from lerobot_ximitator.core.x_policy import InteractionConfigMixin
 
@@ -24,6 +25,26 @@ Fills these fields where they are left at LeRobot's defaults (a value given on t
 kept). Use it with 128x128 (or smaller) images; benchmarks/results/x_act_vs_act.txt has its cost."""
 
 PRESETS: dict[str, dict[str, Any]] = {"cpu": CPU_PRESET}
+
+
+@dataclass
+class XACTPoseHeadConfig(PoseHeadConfig):
+    """x_act's pose head: the shared lightweight head, sampled with 3 DDIM steps instead of 10.
+
+    ACT predicts its action chunk in one pass, so each denoising step of the pose head costs about
+    a tenth of ACT's chunk at batch 1; 3 steps gave the same pose error as 10 on the main job's
+    checkpoint (benchmarks/results/main_job_x_act.txt). ``--policy.interaction.pose_head.num_inference_steps``
+    changes it (also at evaluation time).
+    """
+
+    num_inference_steps: int | None = 3
+
+
+@dataclass
+class XACTInteractionConfig(InteractionConfig):
+    """The interaction settings with x_act's pose head defaults (a class, not a factory, for draccus)."""
+
+    pose_head: XACTPoseHeadConfig = field(default_factory=XACTPoseHeadConfig)
 
 
 @PreTrainedConfig.register_subclass("x_act")
@@ -47,7 +68,8 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
 
     Args:
         interaction: N, lambda, condition noise, the condition-token layers and the pose head; see
-            :class:`~lerobot_ximitator.core.interaction.InteractionConfig` (``fusion`` is "concat").
+            :class:`~lerobot_ximitator.core.interaction.InteractionConfig` (``fusion`` is "concat";
+            the pose head samples with 3 DDIM steps, :class:`XACTPoseHeadConfig`).
         pose_feature: the ``observation.object_pose`` training target (shape (9n,)), moved out of
             ``input_features`` so that the policy never asks the env for it.
         preset: None, or "cpu" (:data:`CPU_PRESET`).
@@ -61,7 +83,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
 
     chunk_size: int = 48
     n_action_steps: int = 8
-    interaction: InteractionConfig = field(default_factory=InteractionConfig)
+    interaction: XACTInteractionConfig = field(default_factory=XACTInteractionConfig)
     pose_feature: PolicyFeature | None = None
     preset: str | None = None
     cache_decoded_frames: bool = False

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from lerobot_ximitator.core.conditions import VisualTokens
 from lerobot_ximitator.core.interaction import PoseActionInteraction
-from lerobot_ximitator.core.validation import check_finite
+from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.core.x_policy import InteractionPolicyMixin
 from lerobot_ximitator.observation_settings import (
     adopt_dataset_observation_settings,
@@ -278,20 +278,13 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
             features[OBS_STATE] = self.config.robot_state_feature
         if self.config.env_state_feature:
             features[OBS_ENV_STATE] = self.config.env_state_feature
-        for key, feature in features.items():
-            if key not in batch:
-                raise KeyError(
-                    f"x_act needs '{key}' in the observation (it was trained on {sorted(features)}), got "
-                    f"{sorted(k for k in batch if k.startswith('observation'))}. Give the env the same cameras "
-                    "as the training data, e.g. --env.obs.cameras='[corner2,gripperPOV]'"
-                )
-            if tuple(batch[key].shape[1:]) != tuple(feature.shape):
-                raise ValueError(
-                    f"'{key}' has shape {tuple(batch[key].shape[1:])} per row but this checkpoint was trained on "
-                    f"{tuple(feature.shape)}: configure the env like the training data (e.g. "
-                    "--env.obs.image_height / --env.obs.image_width)"
-                )
-        check_finite(batch, features)
+        check_observation(
+            self.name,
+            features,
+            batch,
+            missing_hint="Give the env the same cameras as the training data, e.g. --env.obs.cameras='[corner2,gripperPOV]'",
+            shape_hint="configure the env like the training data (e.g. --env.obs.image_height / --env.obs.image_width)",
+        )
         if not self._settings_checked:
             check_observation_settings(
                 self.config.observation_settings, batch, self.config.check_observation_settings

@@ -234,7 +234,7 @@ def test_a_nested_option_on_the_command_line_keeps_the_other_defaults(policy_typ
     assert cfg.interaction.pose_head.down_dims == light.down_dims == (64, 128)
     assert cfg.interaction.pose_head.diffusion_step_embed_dim == light.diffusion_step_embed_dim
     if policy_type == "x_act":  # x_act's own pose-head default survives a sibling option
-        assert cfg.interaction.pose_head.num_inference_steps == 3
+        assert cfg.interaction.pose_head.num_inference_steps == 2
 
 
 def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():

@@ -29,15 +29,15 @@ PRESETS: dict[str, dict[str, Any]] = {"cpu": CPU_PRESET}
 
 @dataclass
 class XACTPoseHeadConfig(PoseHeadConfig):
-    """x_act's pose head: the shared lightweight head, sampled with 3 DDIM steps instead of 10.
+    """x_act's pose head: the shared lightweight head, sampled with 2 DDIM steps instead of 10.
 
     ACT predicts its action chunk in one pass, so each denoising step of the pose head costs about
-    a tenth of ACT's chunk at batch 1; 3 steps gave the same pose error as 10 on the main job's
+    a tenth of ACT's chunk at batch 1; 2 and 3 steps gave the same pose error as 10 on the main job's
     checkpoint (benchmarks/results/main_job_x_act.txt). ``--policy.interaction.pose_head.num_inference_steps``
     changes it (also at evaluation time).
     """
 
-    num_inference_steps: int | None = 3
+    num_inference_steps: int | None = 2
 
 
 @dataclass
@@ -69,7 +69,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
     Args:
         interaction: N, lambda, condition noise, the condition-token layers and the pose head; see
             :class:`~lerobot_ximitator.core.interaction.InteractionConfig` (``fusion`` is "concat";
-            the pose head samples with 3 DDIM steps, :class:`XACTPoseHeadConfig`).
+            the pose head samples with 2 DDIM steps, :class:`XACTPoseHeadConfig`).
         pose_feature: the ``observation.object_pose`` training target (shape (9n,)), moved out of
             ``input_features`` so that the policy never asks the env for it.
         preset: None, or "cpu" (:data:`CPU_PRESET`).

@@ -25,6 +25,7 @@ and the median (and the min) is reported.
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime
 import os
 import statistics
@@ -242,6 +243,9 @@ def main() -> None:
     )
     big_act, big_x = configs({"chunk_size": 48, "n_action_steps": 8, "pretrained_backbone_weights": None})
     row("parameters (LeRobot's ACT sizes)", count(ACTPolicy(big_act)), count(XACTPolicy(big_x)), "{:,}")
+    wide_ffn = configs(SIZES)[1]
+    wide_ffn.interaction.condition_dim_feedforward = wide_ffn.dim_feedforward
+    row("  condition tokens with ACT's FFN width", count(act), count(XACTPolicy(wide_ffn)), "{:,}")
 
     # 2. training step
     print("timing training steps ...", flush=True)
@@ -254,15 +258,19 @@ def main() -> None:
     obs = eval_obs()
     act.eval()
     with_full_past(xact, obs)
+    xact10 = copy.deepcopy(xact)  # same weights and full history; x_dp3's 10 pose-head DDIM steps
+    xact10.interaction.pose_head.num_inference_steps = 10
 
     t = timed(
         {"act": lambda: act.predict_action_chunk(obs), "x_act": lambda: xact.predict_action_chunk(obs),
+         "x_act_10": lambda: xact10.predict_action_chunk(obs),
          "x_act_action": lambda: x_act_action_only(xact, obs)},
         *reps["chunk"],
     )  # fmt: skip
     ms = {k: (v[0] * 1e3, v[1] * 1e3) for k, v in t.items()}
     row("chunk, batch 1, action+pose (ms)", ms["act"], ms["x_act"], "{:.1f}", GOALS["chunk"])
     row("chunk, batch 1, action path only (ms)", ms["act"], ms["x_act_action"], "{:.1f}")
+    row("  pose head at 10 DDIM steps (ms)", ms["act"], ms["x_act_10"], "{:.1f}")
 
     # 4. data loading
     print("building the video dataset and timing data loading ...", flush=True)

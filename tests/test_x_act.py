@@ -262,3 +262,17 @@ def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():
     )
     torch.testing.assert_close(out["observation.state"], (batch["observation.state"] - 7.0) / (3.0 + 1e-8))
     torch.testing.assert_close(unnormalize_pose(pre, out["observation.object_pose"]), pose)
+
+
+def test_the_pose_condition_of_a_row_without_a_past_is_pooled_f_vis_alone():
+    policy = _no_dropout().eval()
+    obs = x_act_env_obs(2)
+    vis = policy.model.visual_tokens([obs[c] for c in CAMERAS])
+    n = policy.config.interaction.n_cond_steps
+    has_past = torch.tensor([False, True])
+    with torch.no_grad():
+        a = policy.interaction.pose_condition(vis, torch.randn(2, n, 4), has_past)
+        b = policy.interaction.pose_condition(vis, torch.randn(2, n, 4), has_past)
+    torch.testing.assert_close(a[0], vis.pooled()[0], rtol=0, atol=0)
+    torch.testing.assert_close(b[0], a[0], rtol=0, atol=0)
+    assert (a[1] - b[1]).abs().max() > 1e-4  # F_act does enter where there is a past

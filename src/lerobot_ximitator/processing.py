@@ -9,7 +9,8 @@ MIN_MAX everywhere, ACT MEAN_STD), with these adaptations (DP3's modes shown):
   arbitrary); LeRobot 0.6.1 already pools them to (C,), and stats of shape (P, C) (other LeRobot
   versions, hand-made stats) are pooled here.
 * ``observation.object_pose``: always MIN_MAX, whatever the policy's mapping says (the pose head
-  samples in [-1, 1] and the rotation part must stay rotation-matrix columns): translations are min-max scaled per axis (with a range of at least
+  samples in [-1, 1] and the rotation part must stay rotation-matrix columns): translations are
+  min-max scaled per axis (with a range of at least
   ``MIN_TRANSLATION_RANGE`` metres, so an object that never moves along an axis does not blow up);
   the 6-d rotation entries get min = -1, max = 1, which makes their normalisation the identity: they
   stay columns of a rotation matrix, and the predicted rotation decodes with Gram-Schmidt as is.

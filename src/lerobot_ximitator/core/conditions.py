@@ -26,6 +26,7 @@ condition, or tokens to put into its transformer).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from torch import Tensor, nn
 
@@ -82,6 +83,14 @@ class AddCond(nn.Module):
         self.phi_p = MLPProjector(n_steps, action_dim, feature_dim, hidden_dim, num_layers)  # past actions ->
         self.fuse = AddFusion()
         self.pose_cond_dim = feature_dim
+
+    @classmethod
+    def from_config(
+        cls, config: Any, action_dim: int, pose_dim: int, feature_dim: int, **_base: Any
+    ) -> AddCond:
+        """From an InteractionConfig; F_vis is a (B, feature_dim) vector."""
+        n, hidden, layers = config.n_cond_steps, config.projector_hidden_dim, config.projector_num_layers
+        return cls(n, action_dim, pose_dim, feature_dim, hidden, layers)
 
     def action(self, f_vis: Tensor, past_poses: Tensor, has_past: Tensor) -> Tensor:
         """f_vis (B, C), past_poses (B, N, pose_dim), has_past (B,) -> the action head's condition (B, C)."""
@@ -223,6 +232,26 @@ class ConcatCond(nn.Module):
         self.phi_p = ChunkTokenEncoder(n_steps, action_dim, *sizes)  # past actions -> F_act
         self.pose_cond_dim = d_model
 
+    @classmethod
+    def from_config(
+        cls, config: Any, action_dim: int, pose_dim: int, feature_dim: int, *, n_heads: int | None = None,
+        dropout: float = 0.0,
+    ) -> ConcatCond:  # fmt: skip
+        """From an InteractionConfig; feature_dim is the base transformer's d_model, n_heads and dropout its own."""
+        if n_heads is None:
+            raise ValueError("fusion 'concat' needs the base transformer's n_heads")
+        return cls(
+            config.n_cond_steps,
+            action_dim,
+            pose_dim,
+            feature_dim,
+            n_heads,
+            config.condition_dim_feedforward or feature_dim,
+            dropout,
+            config.condition_self_attention_layers,
+            config.condition_cross_attention_layers,
+        )
+
     def action(self, context: VisualTokens, past_poses: Tensor, has_past: Tensor) -> Tensor:
         """-> F_pose (B, N, d) for every row; only the rows where ``has_past`` may use them."""
         return self.phi_a(past_poses, context)
@@ -233,5 +262,5 @@ class ConcatCond(nn.Module):
         return context.pooled() + _gate(f_act, has_past)
 
 
-CONDS: dict[str, type[nn.Module]] = {"add": AddCond, "concat": ConcatCond}
-"""``interaction.fusion`` -> the Cond class."""
+CONDS: dict[str, type[AddCond] | type[ConcatCond]] = {"add": AddCond, "concat": ConcatCond}
+"""``interaction.fusion`` -> the Cond class (built with its ``from_config``)."""

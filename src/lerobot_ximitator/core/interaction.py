@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from lerobot_ximitator.core.conditions import CONDS, AddCond, ConcatCond
+from lerobot_ximitator.core.conditions import CONDS
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.pose import POSE_DIM, num_objects
@@ -51,8 +51,8 @@ class InteractionConfig:
         condition_cross_attention_layers: cross-attention layers from the condition tokens to the
             visual tokens ("concat"). Width, heads and dropout are the base's.
         condition_dim_feedforward: feed-forward width of those layers ("concat"); None = the base's
-            d_model. (ACT's own FFN width, 4x d_model and more, would make X-ACT 1.3x ACT's parameters
-            for N = 8 tokens; d_model keeps it at about 1.2x: benchmarks/results/x_act_vs_act.txt.)
+            d_model. (ACT's FFN width would make X-ACT 1.30x ACT's parameters at the CPU preset;
+            d_model keeps it at 1.19x: benchmarks/results/x_act_vs_act.txt.)
     """
 
     n_cond_steps: int = 8
@@ -183,37 +183,21 @@ class PoseActionInteraction(nn.Module):
         self.config = config
         self.action_dim = action_dim
         self.pose_dim = pose_dim
-        n = config.n_cond_steps
-        if config.fusion == "add":
-            self.cond = AddCond(
-                n, action_dim, pose_dim, feature_dim, config.projector_hidden_dim, config.projector_num_layers
-            )
-        elif config.fusion == "concat":
-            if n_heads is None:
-                raise ValueError(f"fusion {config.fusion!r} needs the base transformer's n_heads")
-            self.cond = ConcatCond(
-                n,
-                action_dim,
-                pose_dim,
-                feature_dim,
-                n_heads,
-                config.condition_dim_feedforward or feature_dim,
-                dropout,
-                config.condition_self_attention_layers,
-                config.condition_cross_attention_layers,
-            )
-        else:
+        if config.fusion not in CONDS:
             raise ValueError(
                 f"interaction.fusion={config.fusion!r}: expected one of {sorted(CONDS)} (a policy config resolves "
                 "None to its own default in __post_init__)"
             )
+        self.cond = CONDS[config.fusion].from_config(
+            config, action_dim, pose_dim, feature_dim, n_heads=n_heads, dropout=dropout
+        )
         self.pose_head = DiffusionChunkHead(pose_dim, horizon, self.cond.pose_cond_dim, config.pose_head)
         self.register_buffer(
             "pose_noise_std",
             pose_noise_std(pose_dim, config.translation_noise_std, config.rotation_noise_std),
             persistent=False,
         )
-        self.history = ChunkHistory(n)
+        self.history = ChunkHistory(config.n_cond_steps)
         self._pose_queue: deque[Tensor] = deque()
 
     # --- inference state: the history of executed chunks -------------------------------------

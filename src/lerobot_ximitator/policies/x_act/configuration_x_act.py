@@ -31,8 +31,8 @@ PRESETS: dict[str, dict[str, Any]] = {"cpu": CPU_PRESET}
 class XACTPoseHeadConfig(PoseHeadConfig):
     """x_act's pose head: the shared lightweight head, sampled with 2 DDIM steps instead of 10.
 
-    ACT predicts its action chunk in one pass, so each denoising step of the pose head costs about
-    a tenth of ACT's chunk at batch 1; 2 and 3 steps gave the same pose error as 10 on the main job's
+    ACT predicts its action chunk in one pass, so at 10 steps the pose head doubles x_act's chunk at
+    batch 1 (benchmarks/results/x_act_vs_act.txt); 2 and 3 steps gave the same pose error as 10 on the main job's
     checkpoint (benchmarks/results/main_job_x_act.txt). ``--policy.interaction.pose_head.num_inference_steps``
     changes it (also at evaluation time).
     """

@@ -81,7 +81,7 @@ class XACT(ACT):
         not_padded = torch.zeros(batch_size, len(inputs) - 1, dtype=torch.bool, device=like.device)
         cls_out = self.vae_encoder(
             torch.cat(inputs, dim=1).transpose(0, 1),
-            pos_embed=self.vae_encoder_pos_enc.clone().detach().transpose(0, 1),
+            pos_embed=self.vae_encoder_pos_enc.transpose(0, 1),  # a fixed buffer
             key_padding_mask=torch.cat([not_padded, action_is_pad], dim=1),
         )[0]
         params = self.vae_encoder_latent_output_proj(cls_out)

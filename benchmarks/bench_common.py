@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import platform
 import shlex
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -91,6 +92,11 @@ def verdict(ratio: float, goal: float) -> str:
     return "PASS" if ratio <= goal else f"MISS (+{(ratio / goal - 1) * 100:.1f}% over goal)"
 
 
+def verdict_at_least(ratio: float, goal: float) -> str:
+    """PASS, or MISS with how far under the goal (for rates, where higher is better)."""
+    return "PASS" if ratio >= goal else f"MISS ({(ratio / goal - 1) * 100:.1f}% under goal)"
+
+
 def render_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
     """Aligned text lines: first column left-aligned, the last as is, the others right-aligned."""
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
@@ -101,3 +107,124 @@ def render_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[s
         ).rstrip()
         for r in [header, *rows]
     ]
+
+
+# --------------------------------------------------------------------------------------------
+# Time to action and the episode loop (issue 12: the pose branch off the action's critical path)
+# --------------------------------------------------------------------------------------------
+
+
+def settle(policy: torch.nn.Module) -> None:
+    """Wait for an X- policy's pose branch still running in the background (no-op for a base policy)."""
+    interaction = getattr(policy, "interaction", None)
+    if interaction is not None:
+        interaction.settle()
+
+
+def time_to_action(
+    policies: dict[str, torch.nn.Module], obs: dict[str, torch.Tensor], repeats: int, warmup: int = 2
+) -> dict[str, list[float]]:
+    """Seconds from observation in to first action out, at a chunk boundary, interleaved.
+
+    Each timed call is a ``select_action`` that predicts a new chunk, with the X- policies' history
+    full (condition tokens / projections both ways) and the previous chunk's pose branch finished,
+    as it is after K environment steps. The pose branch the timed call starts is collected after
+    the timer stops, so it never overlaps another timing. The K - 1 calls between boundaries only
+    pop the action queue and are not timed.
+    """
+    steps_per_chunk = {n: p.config.n_action_steps for n, p in policies.items()}
+    for name, policy in policies.items():
+        policy.eval().reset()
+        history = getattr(policy.config, "interaction", None)
+        fill = -(-history.n_cond_steps // steps_per_chunk[name]) if history else 1  # chunks to fill it
+        for _ in range(fill * steps_per_chunk[name]):
+            policy.select_action(obs)
+        settle(policy)
+
+    def boundary(name: str) -> tuple[Callable[[], None], Callable[[], None]]:
+        policy, k = policies[name], steps_per_chunk[name]
+
+        def timed_call() -> None:
+            policy.select_action(obs)
+
+        def rest_of_chunk() -> None:
+            settle(policy)
+            for _ in range(k - 1):
+                policy.select_action(obs)
+            settle(policy)
+
+        return timed_call, rest_of_chunk
+
+    calls = {name: boundary(name) for name in policies}
+    times: dict[str, list[float]] = {name: [] for name in policies}
+    order = list(policies)
+    for rep in range(warmup + repeats):
+        for name in order if rep % 2 == 0 else reversed(order):
+            timed_call, rest_of_chunk = calls[name]
+            t0 = time.perf_counter()
+            timed_call()
+            elapsed = time.perf_counter() - t0
+            rest_of_chunk()
+            if rep >= warmup:
+                times[name].append(elapsed)
+    return times
+
+
+def episode_loop(
+    policies: dict[str, torch.nn.Module],
+    env_cfg,
+    to_batch: Callable[[dict], dict[str, torch.Tensor]],
+    episodes: int,
+    steps: int,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
+    """The steady-state rate of a real episode loop: observation -> select_action -> env.step.
+
+    The policies play the same ``episodes`` (env seeds) in turn, interleaved (A B, B A, ...), on one
+    ``env_cfg`` env (LeRobot's vector env of 1). The rate counts from the second chunk on (the
+    first chunk of an episode has no past and warms caches). An X- policy's pose branch runs
+    while the env steps, as in lerobot-eval.
+
+    Returns, per policy: ``steps_per_s`` (steps after the first chunk / their wall time),
+    ``boundary_ms`` (median select_action time at the chunk boundaries with a past) and
+    ``other_ms`` (median time of every other step: env step, observation, queue pop).
+    """
+    env = next(iter(env_cfg.create_envs(n_envs=1).values()))[0]
+    stats: dict[str, dict[str, list[float]]] = {n: {"rate": [], "boundary": [], "other": []} for n in policies}
+    order = list(policies)
+    try:
+        for episode in range(episodes):
+            for name in order if episode % 2 == 0 else reversed(order):
+                policy = policies[name].eval()
+                k = policy.config.n_action_steps
+                history = getattr(policy.config, "interaction", None)
+                first_with_past = -(-history.n_cond_steps // k) * k if history else k
+                obs, _ = env.reset(seed=[seed + episode])
+                policy.reset()
+                torch.manual_seed(seed + episode)
+                start = None
+                for t in range(steps):
+                    if t == k:
+                        start = time.perf_counter()
+                    t0 = time.perf_counter()
+                    with torch.no_grad():
+                        action = policy.select_action(to_batch(obs))
+                    t1 = time.perf_counter()
+                    obs, *_ = env.step(action.clamp(-1, 1).cpu().numpy())
+                    t2 = time.perf_counter()
+                    if t % k == 0 and t >= first_with_past:
+                        stats[name]["boundary"].append(t1 - t0)
+                    elif t % k != 0:
+                        stats[name]["other"].append(t2 - t0)
+                settle(policy)
+                stats[name]["rate"].append((steps - k) / (time.perf_counter() - start))
+    finally:
+        env.close()
+    return {
+        name: {
+            "steps_per_s": statistics.median(s["rate"]),
+            "boundary_ms": statistics.median(s["boundary"]) * 1e3,
+            "other_ms": statistics.median(s["other"]) * 1e3,
+        }
+        for name, s in stats.items()
+    }

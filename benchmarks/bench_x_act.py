@@ -13,7 +13,14 @@ x_act / act:
 4. data loading per batch of 32 from an on-disk two-camera VIDEO dataset (synthetic frames), each
    policy's dataset made by lerobot-train's ``make_dataset``: act (LeRobot's reader), x_act (fast
    column reads), x_act with ``cache_decoded_frames``; and x_act's data time as a fraction of its
-   training step.
+   training step;
+5. time to action at a chunk boundary (observation in -> first action out, ``select_action`` at
+   batch 1 with a full past; x_act with its pose branch in the background, the default), and the
+   steady-state steps per second of a real episode loop (``x_metaworld`` door-open-v3, cameras
+   corner2 + gripperPOV at 128x128, the env stepping between calls), x_act vs act.
+
+"chunk" (3) is the compute of both heads in sequence (``interaction.async_pose_branch=false``);
+"time to action" (5) is what the robot waits for.
 
 Timings use time.perf_counter, warm-up runs first, the repetitions are interleaved (A B, B A, ...)
 and the median (and the min) is reported.
@@ -43,15 +50,29 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
-from bench_common import command, interleaved_times, loadavg, loader_pass, machine, render_table, verdict  # noqa: E402
+from bench_common import (  # noqa: E402
+    command,
+    episode_loop,
+    interleaved_times,
+    loadavg,
+    loader_pass,
+    machine,
+    render_table,
+    time_to_action,
+    verdict,
+    verdict_at_least,
+)
 from lerobot.configs.default import DatasetConfig  # noqa: E402
 from lerobot.configs.train import TrainPipelineConfig  # noqa: E402
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+from lerobot.envs.utils import preprocess_observation  # noqa: E402
 from lerobot.policies.act.configuration_act import ACTConfig  # noqa: E402
 from lerobot.policies.act.modeling_act import ACTPolicy  # noqa: E402
 
 import lerobot_ximitator  # noqa: E402, F401  (installs the data adapters)
+from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig  # noqa: E402
 from lerobot_ximitator.features import OBJECT_POSE  # noqa: E402
 from lerobot_ximitator.policies.x_act.configuration_x_act import CPU_PRESET, XACTConfig  # noqa: E402
 from lerobot_ximitator.policies.x_act.modeling_x_act import XACTPolicy  # noqa: E402
@@ -61,7 +82,9 @@ IMAGE, STATE_DIM, ACTION_DIM, POSE_DIM = 128, 9, 4, 9
 TRAIN_BATCH = DATA_BATCH = 32
 EPISODES, EPISODE_LENGTH, FPS = 10, 100, 80
 SEED = 0
-GOALS = {"params": 1.25, "train": 1.2, "chunk": 1.3, "data": 1.1, "data_share": 0.2}
+GOALS = {"params": 1.25, "train": 1.2, "chunk": 1.3, "data": 1.1, "data_share": 0.2, "time_to_action": 1.05,
+         "loop_rate": 0.95}  # fmt: skip
+LOOP_TASK = "door-open-v3"
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "x_act_vs_act.txt"
 SIZES = {**CPU_PRESET, "chunk_size": 48, "n_action_steps": 8, "pretrained_backbone_weights": None}
 
@@ -115,6 +138,17 @@ def eval_obs() -> dict[str, torch.Tensor]:
     obs = {cam: torch.rand(1, 3, IMAGE, IMAGE, generator=g) for cam in CAMERAS}
     obs["observation.state"] = torch.randn(1, STATE_DIM, generator=g)
     return obs
+
+
+def loop_env() -> XMetaWorldEnvConfig:
+    cameras = [c.removeprefix("observation.images.") for c in CAMERAS]
+    obs = ObservationConfig(cameras=cameras, image_height=IMAGE, image_width=IMAGE)
+    return XMetaWorldEnvConfig(task=LOOP_TASK, episode_length=1000, terminate_on_success=False, obs=obs)
+
+
+def loop_batch(obs: dict) -> dict[str, torch.Tensor]:
+    batch = preprocess_observation(obs)
+    return {k: batch[k] for k in (*CAMERAS, "observation.state")}
 
 
 def with_full_past(policy: XACTPolicy, obs: dict) -> None:
@@ -216,7 +250,8 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     q = args.quick
-    reps = {"train": (2, 1) if q else (6, 1), "chunk": (3, 1) if q else (15, 3), "data": 2 if q else 5}
+    reps = {"train": (2, 1) if q else (6, 1), "chunk": (3, 1) if q else (15, 3), "data": 2 if q else 5,
+            "action": 4 if q else 20, "loop": (2, 24) if q else (4, 104)}  # fmt: skip
     data_batches = 1 if q else 3
 
     torch.set_num_threads(args.threads)
@@ -227,11 +262,13 @@ def main() -> None:
     act, xact = ACTPolicy(act_cfg), XACTPolicy(x_cfg)
     rows: list[tuple[str, ...]] = []
 
-    def row(metric, a, b, fmt, goal=None):
+    def row(metric, a, b, fmt, goal=None, at_least=False):
         a, b = (a if isinstance(a, tuple) else (a, a)), (b if isinstance(b, tuple) else (b, b))
         ratio = b[0] / a[0]
+        check = verdict_at_least if at_least else verdict
         rows.append((metric, fmt.format(a[0]), fmt.format(b[0]), f"{ratio:.3f}x", f"{b[1] / a[1]:.3f}x",
-                     f"<= {goal}x" if goal else "(info)", verdict(ratio, goal) if goal else ""))  # fmt: skip
+                     (f">= {goal}x" if at_least else f"<= {goal}x") if goal else "(info)",
+                     check(ratio, goal) if goal else ""))  # fmt: skip
 
     # 1. parameters
     row("parameters (CPU preset)", count(act), count(xact), "{:,}", GOALS["params"])
@@ -257,6 +294,7 @@ def main() -> None:
     print("timing chunk prediction ...", flush=True)
     obs = eval_obs()
     act.eval()
+    xact.config.interaction.async_pose_branch = False  # the compute of both heads, in sequence
     with_full_past(xact, obs)
     xact10 = copy.deepcopy(xact)  # same weights and full history; x_dp3's 10 pose-head DDIM steps
     xact10.interaction.pose_head.num_inference_steps = 10
@@ -271,6 +309,23 @@ def main() -> None:
     row("chunk, batch 1, action+pose (ms)", ms["act"], ms["x_act"], "{:.1f}", GOALS["chunk"])
     row("chunk, batch 1, action path only (ms)", ms["act"], ms["x_act_action"], "{:.1f}")
     row("  pose head at 10 DDIM steps (ms)", ms["act"], ms["x_act_10"], "{:.1f}")
+    xact.config.interaction.async_pose_branch = True
+
+    # 5. time to action, and the episode loop with a real env
+    print("timing time to action and the episode loop ...", flush=True)
+    inline = copy.deepcopy(xact)
+    inline.config.interaction.async_pose_branch = False
+    policies = {"act": act, "x_act": xact, "x_act_inline": inline}
+    t = {n: [x * 1e3 for x in v] for n, v in time_to_action(policies, obs, reps["action"]).items()}
+    tta = {n: (statistics.median(v), min(v)) for n, v in t.items()}
+    row("time to action, batch 1 (ms)", tta["act"], tta["x_act"], "{:.1f}", GOALS["time_to_action"])
+    row("  x_act with async_pose_branch=false (ms)", tta["act"], tta["x_act_inline"], "{:.1f}")
+    loop = episode_loop(policies, loop_env(), loop_batch, episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED)
+    rate = {n: v["steps_per_s"] for n, v in loop.items()}
+    row(f"episode loop, {LOOP_TASK} (steps/s)", rate["act"], rate["x_act"], "{:.1f}", GOALS["loop_rate"], at_least=True)
+    row("  x_act with async_pose_branch=false (steps/s)", rate["act"], rate["x_act_inline"], "{:.1f}")
+    row("  loop: select_action at a boundary (ms)", loop["act"]["boundary_ms"], loop["x_act"]["boundary_ms"], "{:.1f}")
+    row("  loop: any other step (ms)", loop["act"]["other_ms"], loop["x_act"]["other_ms"], "{:.1f}")
 
     # 4. data loading
     print("building the video dataset and timing data loading ...", flush=True)
@@ -309,6 +364,8 @@ def main() -> None:
         f"repeats: train {reps['train'][0]} (+{reps['train'][1]} warm-up), chunk {reps['chunk'][0]} "
         f"(+{reps['chunk'][1]}), data {reps['data']} passes of {data_batches} batches (+1) over "
         f"{EPISODES}x{EPISODE_LENGTH} frames; medians, interleaved",
+        f"loop:    {reps['loop'][0]} episodes x {reps['loop'][1]} steps per policy (rate from step K on), time to action "
+        f"{reps['action']} boundaries (+2 warm-up)",
         "",
     ]
     lines += render_table(header, rows)
@@ -319,7 +376,10 @@ def main() -> None:
         breakdown,
         "ratio = x_act / act of the medians (the verdict); ratio of mins = of the fastest repeats.",
         "chunk: act = its predict_action_chunk (backbone, encoder, decoder over H = 48); x_act = with a full past "
-        "(condition tokens both ways, ACT with F_pose, pose head). action path only = what an action waits for.",
+        "(condition tokens both ways, ACT with F_pose, pose head), both heads in sequence (the compute). action path "
+        "only = what an action waits for. time to action = select_action at a chunk boundary with the pose branch in "
+        "the background (the default), its pose branch collected after the timer; episode loop = x_metaworld "
+        "stepping between select_action calls, no normalisation.",
         f"data: SYNTHETIC frames (dataset written in {make_s:.0f} s, LeRobot's default video encoder); readers "
         f"{readers}; frames per sample {windows}",
         f"wall time {time.perf_counter() - started:.0f} s; load average at start {load_start}, at end {loadavg()} "

@@ -12,7 +12,14 @@ and as the ratio x_dp3 / dp3:
    parallel with, or after, the action is returned;
 4. data loading per batch of 64 from an on-disk LeRobotDataset with each policy's delta
    timestamps (with lerobot_ximitator's per-feature window adapter), and for context x_dp3's
-   cost without the adapter (every observation key over the 23-frame window).
+   cost without the adapter (every observation key over the 23-frame window);
+5. time to action at a chunk boundary (observation in -> first action out, ``select_action`` at
+   batch 1 with a full past; x_dp3 with its pose branch in the background, the default), and the
+   steady-state steps per second of a real episode loop (``x_metaworld`` door-open-v3, 512 points,
+   the env stepping between calls), x_dp3 vs dp3.
+
+"chunk" (3) is the compute of both heads in sequence (``interaction.async_pose_branch=false``);
+"time to action" (5) is what the robot waits for.
 
 Timings use time.perf_counter, warm-up runs first, the policies' repetitions are interleaved
 (A B, B A, ...) and the median (and the min) is reported.
@@ -24,6 +31,7 @@ Timings use time.perf_counter, warm-up runs first, the policies' repetitions are
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime
 import os
 import statistics
@@ -41,13 +49,27 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
-from bench_common import command, interleaved_times, loadavg, loader_pass, machine, render_table, verdict  # noqa: E402
+from bench_common import (  # noqa: E402
+    command,
+    episode_loop,
+    interleaved_times,
+    loadavg,
+    loader_pass,
+    machine,
+    render_table,
+    time_to_action,
+    verdict,
+    verdict_at_least,
+)
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+from lerobot.envs.utils import preprocess_observation  # noqa: E402
 from tiny_dataset import make_tiny_dataset  # noqa: E402
 
 import lerobot_ximitator  # noqa: E402, F401  (installs the per-feature window adapter)
 from lerobot_ximitator.data import windows  # noqa: E402
+from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig  # noqa: E402
 from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD  # noqa: E402
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config  # noqa: E402
 from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy  # noqa: E402
@@ -57,7 +79,8 @@ from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy  # noqa: 
 NUM_POINTS, STATE_DIM, ACTION_DIM, POSE_DIM = 512, 9, 4, 9
 TRAIN_BATCH, DATA_BATCH = 64, 64
 SEED = 0
-GOALS = {"params": 1.25, "train": 1.15, "chunk": 1.3, "data": 1.1}
+GOALS = {"params": 1.25, "train": 1.15, "chunk": 1.3, "data": 1.1, "time_to_action": 1.05, "loop_rate": 0.95}
+LOOP_TASK = "door-open-v3"
 HEADER = ("metric", "dp3 median", "x_dp3 median", "ratio", "ratio of mins", "goal", "result")
 DEFAULT_OUT = REPO / "benchmarks" / "results" / "x_dp3_vs_dp3.txt"
 
@@ -124,6 +147,22 @@ def eval_obs() -> dict[str, torch.Tensor]:
         POINT_CLOUD: torch.rand(1, 2, NUM_POINTS, 3, generator=g) * 2 - 1,
         "observation.state": torch.rand(1, 2, STATE_DIM, generator=g) * 2 - 1,
     }
+
+
+def env_frame() -> dict[str, torch.Tensor]:
+    """One observation frame as the env gives it (B = 1): what ``select_action`` takes."""
+    return {k: v[:, -1] for k, v in eval_obs().items()}
+
+
+def loop_env() -> XMetaWorldEnvConfig:
+    return XMetaWorldEnvConfig(
+        task=LOOP_TASK, episode_length=1000, terminate_on_success=False, obs=ObservationConfig(num_points=NUM_POINTS)
+    )
+
+
+def loop_batch(obs: dict) -> dict[str, torch.Tensor]:
+    batch = preprocess_observation(obs)
+    return {k: batch[k] for k in (POINT_CLOUD, "observation.state")}
 
 
 def prepare_eval(policy: DP3Policy) -> None:
@@ -233,7 +272,8 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     q = args.quick
-    reps = {"train": (3, 1) if q else (15, 3), "chunk": (5, 2) if q else (30, 5), "data": 2 if q else 7}
+    reps = {"train": (3, 1) if q else (15, 3), "chunk": (5, 2) if q else (30, 5), "data": 2 if q else 7,
+            "action": 5 if q else 30, "loop": (2, 24) if q else (6, 104)}  # fmt: skip
     episodes, ep_len, data_batches = (3, 50, 2) if q else (10, 100, 8)
 
     torch.set_num_threads(args.threads)
@@ -244,12 +284,14 @@ def main() -> None:
     dp3, xdp3 = build_policies()
     rows: list[tuple[str, ...]] = []
 
-    def row(metric, a, b, fmt, goal=None):
+    def row(metric, a, b, fmt, goal=None, at_least=False):
         """a, b: dp3 and x_dp3 as numbers or Timings (ms); the verdict uses the medians."""
         a, b = (a if isinstance(a, Timing) else Timing(a, a)), (b if isinstance(b, Timing) else Timing(b, b))
         ratio = b.median / a.median
+        check = verdict_at_least if at_least else verdict
         rows.append((metric, fmt.format(a.median), fmt.format(b.median), f"{ratio:.3f}x", f"{b.min / a.min:.3f}x",
-                     f"<= {goal}x" if goal else "(info)", verdict(ratio, goal) if goal else ""))  # fmt: skip
+                     (f">= {goal}x" if at_least else f"<= {goal}x") if goal else "(info)",
+                     check(ratio, goal) if goal else ""))  # fmt: skip
 
     # 1. parameters
     p_dp3, p_x = count(dp3), count(xdp3)
@@ -270,6 +312,7 @@ def main() -> None:
     obs = eval_obs()
     for p in (dp3, xdp3):
         prepare_eval(p)
+    xdp3.config.interaction.async_pose_branch = False  # the compute of both heads, in sequence
     t = interleaved(
         {
             "dp3": lambda: dp3.predict_action_chunk(obs),
@@ -282,6 +325,24 @@ def main() -> None:
     row("chunk, batch 1, action+pose (ms)", t["dp3"] * 1e3, t["x_dp3"] * 1e3, "{:.2f}", GOALS["chunk"])
     row("chunk, batch 1, action path only (ms)", t["dp3"] * 1e3, t["x_dp3_action"] * 1e3, "{:.2f}")
     row("  x_dp3 pose branch alone (ms)", t["dp3"] * 1e3, t["x_dp3_pose"] * 1e3, "{:.2f}")
+    xdp3.config.interaction.async_pose_branch = True
+
+    # 5. time to action, and the episode loop with a real env
+    print("timing time to action and the episode loop ...", flush=True)
+    inline = copy.deepcopy(xdp3)
+    inline.config.interaction.async_pose_branch = False
+    ms = {n: [x * 1e3 for x in v] for n, v in time_to_action(
+        {"dp3": dp3, "x_dp3": xdp3, "x_dp3_inline": inline}, env_frame(), reps["action"]).items()}  # fmt: skip
+    tta = {n: Timing(statistics.median(v), min(v)) for n, v in ms.items()}
+    row("time to action, batch 1 (ms)", tta["dp3"], tta["x_dp3"], "{:.2f}", GOALS["time_to_action"])
+    row("  x_dp3 with async_pose_branch=false (ms)", tta["dp3"], tta["x_dp3_inline"], "{:.2f}")
+    loop = episode_loop({"dp3": dp3, "x_dp3": xdp3, "x_dp3_inline": inline}, loop_env(), loop_batch,
+                        episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED)  # fmt: skip
+    rate = {n: v["steps_per_s"] for n, v in loop.items()}
+    row(f"episode loop, {LOOP_TASK} (steps/s)", rate["dp3"], rate["x_dp3"], "{:.1f}", GOALS["loop_rate"], at_least=True)
+    row("  x_dp3 with async_pose_branch=false (steps/s)", rate["dp3"], rate["x_dp3_inline"], "{:.1f}")
+    row("  loop: select_action at a boundary (ms)", loop["dp3"]["boundary_ms"], loop["x_dp3"]["boundary_ms"], "{:.1f}")
+    row("  loop: any other step (ms)", loop["dp3"]["other_ms"], loop["x_dp3"]["other_ms"], "{:.1f}")
 
     # 4. data loading
     print("building the dataset and timing data loading ...", flush=True)
@@ -316,6 +377,8 @@ def main() -> None:
         f"n_obs_steps {dp3.config.n_obs_steps}, N {xdp3.config.interaction.n_cond_steps}; action head down_dims "
         f"{tuple(dp3.config.action_head.down_dims)}, pose head down_dims {tuple(inter.pose_head.config.down_dims)}, "
         f"{dp3.config.action_head.num_inference_steps} DDIM steps each",
+        f"loop:    {reps['loop'][0]} episodes x {reps['loop'][1]} steps per policy (rate from step K on), time to action "
+        f"{reps['action']} boundaries (+2 warm-up)",
         f"repeats: train {reps['train'][0]} (+{reps['train'][1]} warm-up), chunk {reps['chunk'][0]} (+{reps['chunk'][1]}), "
         f"data {reps['data']} passes of {info['num_batches']} batches (+1) over {episodes}x{ep_len} frames; medians, interleaved",
         "",
@@ -328,6 +391,9 @@ def main() -> None:
         "other processes).",
         "action path only = encode + phi_a + action UNet (what an action waits for); the pose branch conditions on "
         "F_vis and the past ACTIONS, so it is off the action's critical path.",
+        "chunk = predict_action_chunk with both heads in sequence (the compute); time to action = select_action at "
+        "a chunk boundary with the pose branch in the background (the default), its pose branch collected after "
+        "the timer; episode loop = x_metaworld stepping between select_action calls, no normalisation.",
         f"frames loaded per sample: {info['windows']}",
         f"dataset reader: {info['reader']} (LEROBOT_XIMITATOR_FAST_READS={os.environ.get('LEROBOT_XIMITATOR_FAST_READS', 'unset')})",
         f"adapter installed: {windows.is_installed()}; wall time {time.perf_counter() - started:.0f} s; "

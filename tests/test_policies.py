@@ -78,13 +78,13 @@ def test_select_action_shapes(kind, batch_size):
 def test_x_dp3_history_first_chunk_has_no_past_then_conditions_on_executed_steps():
     policy = make_policy("x_dp3").eval()
     seen = []
-    orig = policy.generate_chunks
+    orig = policy.generate_actions
 
     def spy(obs, past_actions, past_poses, has_past, noise=None):
         seen.append((past_actions.clone(), past_poses.clone(), has_past.clone()))
         return orig(obs, past_actions, past_poses, has_past, noise=noise)
 
-    policy.generate_chunks = spy
+    policy.generate_actions = spy
     actions = [policy.select_action(env_obs(2, seed=s)) for s in range(9)]
     assert len(seen) == 2 and not seen[0][2].any() and seen[1][2].all()
     # the condition of chunk 2 is exactly the (normalised) actions executed in chunk 1

@@ -1,9 +1,10 @@
 """The time indexing of every X- policy at inference, pinned with chunks whose values are frame indices.
 
-``generate_chunks`` (the one method each X- policy implements) is replaced by a stub that returns,
-for a chunk predicted at frame t, actions and poses equal to the absolute frame index of each chunk
-step (``t + target_start + j``, plus a per-row offset). Everything else is the policy's own code:
-the observation queues, the executed slice, the history of executed chunks and ``current_pose``.
+``generate_actions`` (the one method each X- policy implements) and the pose branch are replaced by
+stubs that return, for a chunk predicted at frame t, actions and poses equal to the absolute frame
+index of each chunk step (``t + target_start + j``, plus a per-row offset). Everything else is the
+policy's own code: the observation queues, the executed slice, the history of executed chunks (with
+the pose branch in the background, as by default) and ``current_pose``.
 So the test asserts, for several (K, N):
 
 * the action returned at step t is frame t, and ``current_pose`` at step t is the pose of frame t;
@@ -49,7 +50,10 @@ K_N = [(8, 8), (3, 8), (12, 4), (15, 8)]
 
 
 class FrameIndexChunks:
-    """Stub ``generate_chunks``: chunks filled with absolute frame indices; records every condition."""
+    """Stub ``generate_actions``: chunks filled with absolute frame indices; records every condition.
+
+    The pose chunk travels as the "context"; :func:`_install` makes the pose branch return it.
+    """
 
     def __init__(self, policy):
         self.policy = policy
@@ -76,6 +80,13 @@ class FrameIndexChunks:
         return actions, poses
 
 
+def _install(policy) -> FrameIndexChunks:
+    stub = FrameIndexChunks(policy)
+    policy.generate_actions = stub
+    policy.interaction.predict_poses = lambda context, past_actions, has_past, generator=None: context
+    return stub
+
+
 def _expected(t: int, batch: int, dim: int) -> torch.Tensor:
     return (t + torch.arange(batch, dtype=torch.float32) * ROW_OFFSET)[:, None].expand(batch, dim)
 
@@ -100,8 +111,7 @@ def test_select_action_time_indexing(policy_type, k, n):
     build, env_obs = X_POLICIES[policy_type]
     policy = build(k, n).eval()
     action_dim = policy.config.action_feature.shape[0]
-    stub = FrameIndexChunks(policy)
-    policy.generate_chunks = stub
+    stub = _install(policy)
     batch, steps = 2, 3 * max(k, n) + 2
     for t in range(steps):
         stub.now = t
@@ -125,8 +135,7 @@ def test_predict_action_chunk_time_indexing(policy_type, k, n):
     build, env_obs = X_POLICIES[policy_type]
     policy = build(k, n).eval()
     action_dim = policy.config.action_feature.shape[0]
-    stub = FrameIndexChunks(policy)
-    policy.generate_chunks = stub
+    stub = _install(policy)
     batch = 2
     for call in range(4):
         stub.now = t = call * k

@@ -12,13 +12,14 @@ action head; everything else comes from here.
 
 from __future__ import annotations
 
-from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from lerobot_ximitator.core.background import PendingChunk, PoseJob, pose_generator
 from lerobot_ximitator.core.conditions import CONDS
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
@@ -53,6 +54,10 @@ class InteractionConfig:
         condition_dim_feedforward: feed-forward width of those layers ("concat"); None = the base's
             d_model. (ACT's FFN width would make X-ACT 1.30x ACT's parameters at the CPU preset;
             d_model keeps it at 1.19x: benchmarks/results/x_act_vs_act.txt.)
+        async_pose_branch: at inference, return a chunk's actions as soon as the action head is done
+            and sample its pose chunk on a background thread while the environment steps (the pose
+            chunk is needed only by the next chunk, K steps later). Results are bit-identical
+            either way; False runs the two heads one after the other (see core/background.py).
     """
 
     n_cond_steps: int = 8
@@ -66,6 +71,7 @@ class InteractionConfig:
     condition_self_attention_layers: int = 1
     condition_cross_attention_layers: int = 1
     condition_dim_feedforward: int | None = None
+    async_pose_branch: bool = True
     pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
 
     def validate(self, horizon: int) -> None:
@@ -197,30 +203,106 @@ class PoseActionInteraction(nn.Module):
             pose_noise_std(pose_dim, config.translation_noise_std, config.rotation_noise_std),
             persistent=False,
         )
-        self.history = ChunkHistory(config.n_cond_steps)
-        self._pose_queue: deque[Tensor] = deque()
+        self._history = ChunkHistory(config.n_cond_steps)
+        self._pending: PendingChunk | None = None  # the last chunk, not yet in the history
+        self._reported: tuple[PendingChunk, int] | None = None  # (chunk, step) of current_pose
+        self._next_step = 0  # the step of the current chunk whose action is returned next
 
     # --- inference state: the history of executed chunks -------------------------------------
+    #
+    # A new chunk is first *pending*: its executed actions are known, its poses may still be
+    # sampled on the background thread (core/background.py). It joins the history in settle(),
+    # on the caller's thread, before anything reads the history, so the history is never half
+    # written and never stale.
+
+    @property
+    def history(self) -> ChunkHistory:
+        """The executed chunks so far, the pending one included (waits for its poses)."""
+        self.settle()
+        return self._history
 
     def reset_inference(self) -> None:
-        """Forget the history and the queued poses: the next chunk of every row has no past."""
-        self.history.reset()
-        self._pose_queue = deque()
+        """Forget the history and any pending chunk: the next chunk of every row has no past."""
+        if self._pending is not None:
+            self._pending.job.discard()
+        self._pending = None
+        self._reported = None
+        self._history.reset()
 
-    def record(self, actions: Tensor, poses: Tensor) -> None:
-        """Record the executed steps of a new chunk: the next condition, and the poses to report.
+    def settle(self) -> None:
+        """Wait for the pending chunk's poses and append the chunk to the history.
+
+        If its pose job failed, the history is cleared (the next chunk has no past, rather than a
+        stale one) and a RuntimeError says what failed.
+        """
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        try:
+            poses = pending.poses()
+        except RuntimeError:
+            self._history.reset()
+            self._reported = None
+            raise
+        self._history.append(pending.actions, poses)
+
+    def start_chunk(
+        self,
+        actions: Tensor,
+        context: Any,
+        past_actions: Tensor,
+        has_past: Tensor,
+        executed: Callable[[Tensor], Tensor],
+    ) -> None:
+        """Record a new chunk's executed actions and start its pose branch (inline or in the background).
+
+        Call :meth:`settle` before reading the condition of this chunk (``past``).
 
         Args:
             actions: (B, K, action_dim) the actions about to be executed (normalised).
-            poses: (B, K, pose_dim) the predicted poses of the same K frames (normalised).
+            context: F_vis as the Cond takes it (see :meth:`predict_poses`).
+            past_actions, has_past: this chunk's condition (B, N, action_dim), (B,).
+            executed: the base policy's slice of the executed steps, (B, H, D) -> (B, K, D).
         """
-        self.history.append(actions, poses)
-        # One chunk's poses at a time: a new chunk replaces whatever was not reported.
-        self._pose_queue = deque(poses.unbind(dim=1))
+        if self._pending is not None:
+            raise RuntimeError("start_chunk() with a chunk still pending: call settle() first")
+        generator = pose_generator(actions.device)  # seeded here, on the caller's thread
 
-    def pop_pose(self) -> Tensor | None:
-        """(B, pose_dim) predicted pose of the frame whose action is returned next (None if none queued)."""
-        return self._pose_queue.popleft() if self._pose_queue else None
+        def compute() -> Tensor:
+            return executed(self.predict_poses(context, past_actions, has_past, generator))
+
+        job = PoseJob(compute, background=self.config.async_pose_branch, device=actions.device)
+        self._pending = PendingChunk(actions, job)
+        self._reported = None
+        self._next_step = 0
+
+    def advance(self) -> None:
+        """One action of the current chunk was returned: its pose becomes ``current_pose``."""
+        chunk = self._pending or (self._reported[0] if self._reported else None)
+        if chunk is None or self._next_step >= chunk.actions.shape[1]:
+            self._reported = None
+            return
+        self._reported = (chunk, self._next_step)
+        self._next_step += 1
+
+    def current_pose(self) -> Tensor | None:
+        """(B, pose_dim) predicted pose of the frame of the last returned action (waits for its chunk)."""
+        if self._reported is None:
+            return None
+        chunk, step = self._reported
+        return chunk.poses()[:, step]
+
+    def predict_poses(
+        self, context: Any, past_actions: Tensor, has_past: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """The pose branch: P = PoseHead(Cond_p(phi_p(A_prev), F_vis)) -> (B, H, pose_dim), normalised."""
+        cond = self.pose_condition(context, past_actions, has_past)
+        return self.pose_head.sample(cond, generator=generator)
+
+    def __getstate__(self) -> dict:
+        # deepcopy / pickle (e.g. an EMA copy): never copy a job in flight, copy its outcome.
+        self.settle()
+        return super().__getstate__()
 
     def action_condition(self, context: Any, past_poses: Tensor, has_past: Tensor) -> Tensor:
         """Cond_a(phi_a(P_prev), F_vis). ``context`` is F_vis as the Cond takes it (add: (B, C); concat:
@@ -241,7 +323,7 @@ class PoseActionInteraction(nn.Module):
 
     def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past)."""
-        return self.history.condition(
+        return self.history.condition(  # history settles the pending chunk first
             reference.shape[0], self.action_dim, self.pose_dim, reference.device, reference.dtype
         )
 

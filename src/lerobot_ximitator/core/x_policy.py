@@ -8,11 +8,12 @@ Two mixins, each placed before the base class:
         pose_feature: PolicyFeature | None = None
 
     class XDP3Policy(InteractionPolicyMixin, DP3Policy):
-        def generate_chunks(self, obs, past_actions, past_poses, has_past, noise=None): ...
+        def generate_actions(self, obs, past_actions, past_poses, has_past, noise=None): ...
 
 The config mixin adds the pose training target and the data windows; the policy mixin adds the
-inference loop around the base's chunk prediction: read the history, predict the action and pose
-chunks, keep the executed steps of both as the next condition, and report ``current_pose``.
+inference loop around the base's chunk prediction: read the history, predict the action chunk,
+start the pose branch (in the background unless ``interaction.async_pose_branch`` is off), keep the
+executed steps of both as the next condition, and report ``current_pose``.
 
 Time indexing (``../shared/DESIGN.md``): a chunk predicted at frame t covers frames
 ``t + target_start .. t + target_start + H - 1`` with ``target_start = 1 - n_obs_steps``; the
@@ -24,7 +25,7 @@ the inference twin of the training rule "no conditional frame before the episode
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from lerobot.configs.types import PolicyFeature
 from lerobot.utils.constants import ACTION
@@ -132,12 +133,35 @@ class InteractionPolicyMixin:
     """Policy side of an X- policy.
 
     The base policy supplies ``executed(chunk)`` (the executed steps of a (B, H, D) chunk),
-    ``_predict_chunk(obs, noise)`` (called once per new chunk, by ``select_action`` and by
-    ``predict_action_chunk``), ``select_action`` and ``reset``. The X- policy supplies
-    ``self.interaction`` (a :class:`PoseActionInteraction`) and :meth:`generate_chunks`.
+    ``select_action`` and ``reset``, and calls ``_predict_chunk(obs, noise)`` once per new chunk
+    (from ``select_action`` and ``predict_action_chunk``). The X- policy supplies
+    ``self.interaction`` (a :class:`PoseActionInteraction`) and :meth:`generate_actions`.
     """
 
     interaction: PoseActionInteraction
+
+    def generate_actions(
+        self,
+        obs: dict[str, Tensor],
+        past_actions: Tensor,
+        past_poses: Tensor,
+        has_past: Tensor,
+        noise: Tensor | None = None,
+    ) -> tuple[Tensor, Any]:
+        """The action branch of one chunk, and F_vis for the pose branch.
+
+        Args:
+            obs: the base policy's stacked observation batch.
+            past_actions: (B, N, Da) executed actions of frames t-N .. t-1 (zeros where no past).
+            past_poses: (B, N, 9n) their predicted poses (zeros where no past).
+            has_past: (B,) bool.
+            noise: optional initial noise of the action head (diffusion heads).
+        Returns:
+            actions (B, H, Da), normalised, covering frames t + target_start ..., and the context
+            (F_vis as the interaction's Cond takes it) that :meth:`PoseActionInteraction.predict_poses`
+            turns into the pose chunk.
+        """
+        raise NotImplementedError
 
     def generate_chunks(
         self,
@@ -147,39 +171,38 @@ class InteractionPolicyMixin:
         has_past: Tensor,
         noise: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Full predicted chunks from stacked observations and the past condition.
-
-        Args:
-            obs: the base policy's stacked observation batch.
-            past_actions: (B, N, Da) executed actions of frames t-N .. t-1 (zeros where no past).
-            past_poses: (B, N, 9n) their predicted poses (zeros where no past).
-            has_past: (B,) bool.
-            noise: optional initial noise of the action head (diffusion heads).
-        Returns:
-            actions (B, H, Da) and poses (B, H, 9n), normalised, covering frames t + target_start ...
-        """
-        raise NotImplementedError
+        """Both full chunks at once, in sequence: actions (B, H, Da) and poses (B, H, 9n), normalised."""
+        actions, context = self.generate_actions(obs, past_actions, past_poses, has_past, noise=noise)
+        return actions, self.interaction.predict_poses(context, past_actions, has_past)
 
     def reset(self) -> None:
         super().reset()
         # The base __init__ calls reset() before the interaction module exists.
         if "interaction" in getattr(self, "_modules", {}):
             self.interaction.reset_inference()
-        # (B, 9n) normalised pose predicted for the frame of the last action select_action returned.
-        self.current_pose: Tensor | None = None
+
+    @property
+    def current_pose(self) -> Tensor | None:
+        """(B, 9n) normalised pose predicted for the frame of the last action ``select_action`` returned.
+
+        None before the first action of an episode. Waits for the pose branch if it is still running.
+        """
+        return self.interaction.current_pose()
 
     def _predict_chunk(self, obs: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        """One new chunk: condition on the history, predict, record the executed steps. -> (B, K, Da)."""
+        """One new chunk -> (B, K, Da): condition on the history, predict the actions, return them
+        while the pose branch runs (the next chunk's :meth:`PoseActionInteraction.settle` collects it).
+        """
         reference = next(v for v in obs.values() if isinstance(v, Tensor))
-        past_actions, past_poses, has_past = self.interaction.past(reference)
-        actions, poses = self.generate_chunks(obs, past_actions, past_poses, has_past, noise=noise)
-        actions, poses = self.executed(actions), self.executed(poses)
-        self.interaction.record(actions, poses)
+        past_actions, past_poses, has_past = self.interaction.past(reference)  # settles the last chunk
+        actions, context = self.generate_actions(obs, past_actions, past_poses, has_past, noise=noise)
+        actions = self.executed(actions)
+        self.interaction.start_chunk(actions, context, past_actions, has_past, executed=self.executed)
         return actions
 
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         action = super().select_action(batch, **kwargs)
-        self.current_pose = self.interaction.pop_pose()
+        self.interaction.advance()
         return action
 
     def split_training_batch(self, batch: dict[str, Tensor], mask_padding: bool) -> TrainingChunks:

@@ -149,6 +149,13 @@ class DP3Policy(PreTrainedPolicy):
 
     def _push_observation(self, batch: dict[str, Tensor]) -> None:
         """Append one (B, ...) frame to the observation queues (the first frame fills them)."""
+        queued = self._queues[OBS_STATE]
+        if queued and queued[-1].shape[0] != batch[OBS_STATE].shape[0]:
+            # Queued frames and actions belong to the old rows: stacking or popping them would mix episodes.
+            raise ValueError(
+                f"batch size changed from {queued[-1].shape[0]} to {batch[OBS_STATE].shape[0]} without reset(); "
+                "call policy.reset() when a new set of episodes starts"
+            )
         self._queues = populate_queues(self._queues, {k: batch[k] for k in (OBS_STATE, POINT_CLOUD)})
 
     def _stacked_observation(self) -> dict[str, Tensor]:

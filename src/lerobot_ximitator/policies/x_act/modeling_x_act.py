@@ -235,15 +235,15 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
         self._check_observation(batch)
         return self._predict_chunk(batch, noise=noise)
 
-    def generate_chunks(
+    def generate_actions(
         self,
         obs: dict[str, Tensor],
         past_actions: Tensor,
         past_poses: Tensor,
         has_past: Tensor,
         noise: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor]:
-        """Action chunk (B, H, Da) and pose chunk (B, H, 9n), normalised, from frame t on."""
+    ) -> tuple[Tensor, VisualTokens]:
+        """Action chunk (B, H, Da), normalised, from frame t on; and F_vis for the pose branch."""
         vis = self.model.visual_tokens(self._images(obs))
         f_pose = (
             self.interaction.action_condition(vis, past_poses, has_past) if bool(has_past.any()) else None
@@ -251,10 +251,7 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
         actions, _ = self.model.predict_actions(
             obs.get(OBS_STATE), obs.get(OBS_ENV_STATE), vis, f_pose, has_past
         )
-        poses = self.interaction.pose_head.sample(
-            self.interaction.pose_condition(vis, past_actions, has_past)
-        )
-        return actions, poses
+        return actions, vis
 
     def executed(self, chunk: Tensor) -> Tensor:
         """(B, H, D) -> (B, K, D): ACT's chunks start at the current frame."""

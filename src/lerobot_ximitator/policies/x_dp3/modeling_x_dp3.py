@@ -51,7 +51,7 @@ class XDP3Policy(InteractionPolicyMixin, DP3Policy):
         info = {"loss_action": loss_action.mean().item(), "loss_pose": loss_pose.mean().item()}
         return self._reduce(loss, reduction), info
 
-    def generate_chunks(
+    def generate_actions(
         self,
         obs: dict[str, Tensor],
         past_actions: Tensor,
@@ -59,16 +59,13 @@ class XDP3Policy(InteractionPolicyMixin, DP3Policy):
         has_past: Tensor,
         noise: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Action chunk (B, H, Da) and pose chunk (B, H, 9n).
+        """Action chunk (B, H, Da), and F_vis (B, C) for the pose branch.
 
         The action head depends only on F_vis and the PAST poses, so the pose head is not on the
-        action's critical path: both sample from conditions known before either runs.
+        action's critical path: the core samples it from F_vis afterwards, in the background.
         """
         f_vis = self.encode(obs)
         actions = self.action_head.sample(
             self.interaction.action_condition(f_vis, past_poses, has_past), noise=noise
         )
-        poses = self.interaction.pose_head.sample(
-            self.interaction.pose_condition(f_vis, past_actions, has_past)
-        )
-        return actions, poses
+        return actions, f_vis

@@ -97,6 +97,33 @@ def verdict_at_least(ratio: float, goal: float) -> str:
     return "PASS" if ratio >= goal else f"MISS ({(ratio / goal - 1) * 100:.1f}% under goal)"
 
 
+class RatioTable:
+    """The rows of a results table: metric, base, X- policy, ratio of medians, ratio of mins, goal, verdict."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[str, ...]] = []
+
+    def add(self, metric: str, base, ours, fmt: str, goal: float | None = None, at_least: bool = False) -> None:
+        """base, ours: a number, a (median, min) pair, or an object with ``median`` and ``min``.
+
+        The verdict compares the ratio of medians ours / base with ``goal``: at most (times, sizes) or,
+        with ``at_least``, at least (rates).
+        """
+
+        def pair(x) -> tuple[float, float]:
+            if hasattr(x, "median"):
+                return x.median, x.min
+            return tuple(x) if isinstance(x, tuple) else (x, x)
+
+        (a, a_min), (b, b_min) = pair(base), pair(ours)
+        ratio = b / a
+        goal_text = "(info)" if goal is None else (f">= {goal}x" if at_least else f"<= {goal}x")
+        result = "" if goal is None else (verdict_at_least if at_least else verdict)(ratio, goal)
+        self.rows.append(
+            (metric, fmt.format(a), fmt.format(b), f"{ratio:.3f}x", f"{b_min / a_min:.3f}x", goal_text, result)
+        )
+
+
 def render_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
     """Aligned text lines: first column left-aligned, the last as is, the others right-aligned."""
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]

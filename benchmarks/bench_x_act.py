@@ -51,6 +51,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
 from bench_common import (  # noqa: E402
+    RatioTable,
     command,
     episode_loop,
     interleaved_times,
@@ -60,7 +61,6 @@ from bench_common import (  # noqa: E402
     render_table,
     time_to_action,
     verdict,
-    verdict_at_least,
 )
 from lerobot.configs.default import DatasetConfig  # noqa: E402
 from lerobot.configs.train import TrainPipelineConfig  # noqa: E402
@@ -251,7 +251,7 @@ def main() -> None:
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     q = args.quick
     reps = {"train": (2, 1) if q else (6, 1), "chunk": (3, 1) if q else (15, 3), "data": 2 if q else 5,
-            "action": 4 if q else 20, "loop": (2, 24) if q else (4, 104)}  # fmt: skip
+            "action": 4 if q else 40, "loop": (2, 24) if q else (6, 104)}  # fmt: skip
     data_batches = 1 if q else 3
 
     torch.set_num_threads(args.threads)
@@ -260,15 +260,9 @@ def main() -> None:
     started, load_start = time.perf_counter(), loadavg()
     act_cfg, x_cfg = configs(SIZES)
     act, xact = ACTPolicy(act_cfg), XACTPolicy(x_cfg)
-    rows: list[tuple[str, ...]] = []
 
-    def row(metric, a, b, fmt, goal=None, at_least=False):
-        a, b = (a if isinstance(a, tuple) else (a, a)), (b if isinstance(b, tuple) else (b, b))
-        ratio = b[0] / a[0]
-        check = verdict_at_least if at_least else verdict
-        rows.append((metric, fmt.format(a[0]), fmt.format(b[0]), f"{ratio:.3f}x", f"{b[1] / a[1]:.3f}x",
-                     (f">= {goal}x" if at_least else f"<= {goal}x") if goal else "(info)",
-                     check(ratio, goal) if goal else ""))  # fmt: skip
+    table = RatioTable()
+    row = table.add
 
     # 1. parameters
     row("parameters (CPU preset)", count(act), count(xact), "{:,}", GOALS["params"])
@@ -360,7 +354,7 @@ def main() -> None:
         f"sizes:   CPU preset {CPU_PRESET}, resnet18 (no pretrained weights), 2 cameras {IMAGE}x{IMAGE}, state "
         f"{STATE_DIM}, action {ACTION_DIM}, pose {POSE_DIM}; H {x_cfg.chunk_size}, K {x_cfg.n_action_steps}, "
         f"N {x_cfg.interaction.n_cond_steps}; pose head down_dims {tuple(inter.pose_head.config.down_dims)}, "
-        f"{inter.pose_head.num_inference_steps} DDIM steps",
+        f"{inter.pose_head.num_inference_steps} DDIM step(s), {inter.pose_head.config.timestep_spacing} spacing",
         f"repeats: train {reps['train'][0]} (+{reps['train'][1]} warm-up), chunk {reps['chunk'][0]} "
         f"(+{reps['chunk'][1]}), data {reps['data']} passes of {data_batches} batches (+1) over "
         f"{EPISODES}x{EPISODE_LENGTH} frames; medians, interleaved",
@@ -368,7 +362,7 @@ def main() -> None:
         f"{reps['action']} boundaries (+2 warm-up)",
         "",
     ]
-    lines += render_table(header, rows)
+    lines += render_table(header, table.rows)
     lines += [
         "",
         f"x_act data time / x_act train step: {share:.3f} without the frame cache, {share_cached:.3f} with it "

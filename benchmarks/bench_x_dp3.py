@@ -50,6 +50,7 @@ sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
 from bench_common import (  # noqa: E402
+    RatioTable,
     command,
     episode_loop,
     interleaved_times,
@@ -58,8 +59,6 @@ from bench_common import (  # noqa: E402
     machine,
     render_table,
     time_to_action,
-    verdict,
-    verdict_at_least,
 )
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
@@ -282,16 +281,9 @@ def main() -> None:
     started = time.perf_counter()
     load_start = loadavg()
     dp3, xdp3 = build_policies()
-    rows: list[tuple[str, ...]] = []
 
-    def row(metric, a, b, fmt, goal=None, at_least=False):
-        """a, b: dp3 and x_dp3 as numbers or Timings (ms); the verdict uses the medians."""
-        a, b = (a if isinstance(a, Timing) else Timing(a, a)), (b if isinstance(b, Timing) else Timing(b, b))
-        ratio = b.median / a.median
-        check = verdict_at_least if at_least else verdict
-        rows.append((metric, fmt.format(a.median), fmt.format(b.median), f"{ratio:.3f}x", f"{b.min / a.min:.3f}x",
-                     (f">= {goal}x" if at_least else f"<= {goal}x") if goal else "(info)",
-                     check(ratio, goal) if goal else ""))  # fmt: skip
+    table = RatioTable()
+    row = table.add
 
     # 1. parameters
     p_dp3, p_x = count(dp3), count(xdp3)
@@ -383,7 +375,7 @@ def main() -> None:
         f"data {reps['data']} passes of {info['num_batches']} batches (+1) over {episodes}x{ep_len} frames; medians, interleaved",
         "",
     ]
-    lines += render_table(HEADER, rows)
+    lines += render_table(HEADER, table.rows)
     lines += [
         "",
         breakdown,

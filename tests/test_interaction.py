@@ -73,3 +73,17 @@ def test_pose_head_is_lighter_than_dp3_action_head():
     n_pose = sum(p.numel() for p in inter.pose_head.parameters())
     n_action = sum(p.numel() for p in action_head.parameters())
     assert n_pose < n_action / 3
+
+
+def test_trailing_spacing_starts_every_sampler_from_the_last_training_timestep():
+    """One "trailing" step is the x0 prediction from pure noise at t = T-1 (x_act's pose head); with
+    diffusers' default "leading" spacing one step would run the model at t = 0 on pure noise."""
+    from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
+
+    seen = []
+    for spacing, steps in (("trailing", 1), ("trailing", 2), ("leading", 1)):
+        head = DiffusionChunkHead(9, 16, 8, PoseHeadConfig(num_inference_steps=steps, timestep_spacing=spacing))
+        real = head.unet.forward
+        head.unet.forward = lambda x, t, global_cond, real=real: seen.append(t.tolist()) or real(x, t, global_cond)
+        head.sample(torch.zeros(2, 8))
+    assert seen == [[99, 99], [99, 99], [49, 49], [0, 0]]

@@ -233,8 +233,9 @@ def test_a_nested_option_on_the_command_line_keeps_the_other_defaults(policy_typ
     light = PoseHeadConfig()
     assert cfg.interaction.pose_head.down_dims == light.down_dims == (64, 128)
     assert cfg.interaction.pose_head.diffusion_step_embed_dim == light.diffusion_step_embed_dim
-    if policy_type == "x_act":  # x_act's own pose-head default survives a sibling option
-        assert cfg.interaction.pose_head.num_inference_steps == 2
+    if policy_type == "x_act":  # x_act's own pose-head defaults survive a sibling option
+        assert cfg.interaction.pose_head.num_inference_steps == 1
+        assert cfg.interaction.pose_head.timestep_spacing == "trailing"
 
 
 def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():
@@ -276,3 +277,14 @@ def test_the_pose_condition_of_a_row_without_a_past_is_pooled_f_vis_alone():
     torch.testing.assert_close(a[0], vis.pooled()[0], rtol=0, atol=0)
     torch.testing.assert_close(b[0], a[0], rtol=0, atol=0)
     assert (a[1] - b[1]).abs().max() > 1e-4  # F_act does enter where there is a past
+
+
+def test_eval_after_a_train_call_on_the_policy_or_its_network_restores_eval_mode():
+    """x_act's eval() skips the module walk when already in eval mode; it must still undo train()."""
+    policy = make_x_act().eval()
+    policy.model.train()
+    policy.eval()
+    assert not any(m.training for m in policy.modules())
+    policy.train()
+    policy.select_action(x_act_env_obs(1))  # ACT's select_action calls eval()
+    assert not any(m.training for m in policy.modules())

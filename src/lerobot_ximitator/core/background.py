@@ -34,8 +34,24 @@ def _worker() -> ThreadPoolExecutor:
     global _executor
     with _executor_lock:
         if _executor is None:
-            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ximitator-pose-branch")
+            threads = torch.get_num_threads()  # the caller's intra-op threads
+            _executor = ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="ximitator-pose-branch", initializer=_single_threaded
+            )
+            _executor.submit(lambda: None).result()  # run the initializer now
+            # torch.set_num_threads also sets the default that new threads start from; restore it
+            # (and the caller's own setting, which it leaves as it was).
+            torch.set_num_threads(threads)
         return _executor
+
+
+def _single_threaded() -> None:
+    # The pose job is small (batch-1 UNet calls): intra-op threads do not speed it up, and a second
+    # OpenMP thread team next to the caller's oversubscribes the cores and slows the caller's own
+    # parallel regions (on 2 cores it doubled ACT's chunk time: benchmarks/results/x_act_vs_act.txt).
+    # The worker's OpenMP / MKL thread counts are per thread, so this leaves the caller's alone.
+    torch.get_num_threads()  # first torch's lazy per-thread init, which would later undo the next line
+    torch.set_num_threads(1)
 
 
 def pose_generator(device: torch.device) -> torch.Generator:

@@ -31,6 +31,11 @@ class DiffusionHeadConfig:
         noise_scheduler_type: "DDIM" or "DDPM" (diffusers).
         num_train_timesteps: diffusion steps in training.
         num_inference_steps: denoising steps at inference (None = num_train_timesteps).
+        timestep_spacing: which training timesteps those steps visit (diffusers' option).
+            "leading" (diffusers' default): 0, T/n, 2T/n, ... so the first step sees pure noise at
+            t = (n-1)T/n, not at T-1 (at n = 1, t = 0: useless). "trailing": T-1, T-1-T/n, ..., so
+            the first step always starts from pure noise at the last training timestep, as trained;
+            the right choice for few steps.
         beta_schedule, beta_start, beta_end: diffusers beta schedule.
         prediction_type: "sample" (predict the clean chunk, DP3's default) or "epsilon".
         clip_sample, clip_sample_range: clip the denoised sample (data is normalised to [-1, 1]).
@@ -44,6 +49,7 @@ class DiffusionHeadConfig:
     noise_scheduler_type: str = "DDIM"
     num_train_timesteps: int = 100
     num_inference_steps: int | None = 10
+    timestep_spacing: str = "leading"
     beta_schedule: str = "squaredcos_cap_v2"
     beta_start: float = 0.0001
     beta_end: float = 0.02
@@ -60,6 +66,10 @@ class DiffusionHeadConfig:
         if self.noise_scheduler_type not in ("DDIM", "DDPM"):
             raise ValueError(
                 f"{name}.noise_scheduler_type must be 'DDIM' or 'DDPM', got {self.noise_scheduler_type!r}"
+            )
+        if self.timestep_spacing not in ("leading", "trailing", "linspace"):
+            raise ValueError(
+                f"{name}.timestep_spacing must be 'leading', 'trailing' or 'linspace', got {self.timestep_spacing!r}"
             )
         if not self.down_dims:
             raise ValueError(f"{name}.down_dims must not be empty")
@@ -131,6 +141,7 @@ class DiffusionChunkHead(nn.Module):
             clip_sample=config.clip_sample,
             clip_sample_range=config.clip_sample_range,
             prediction_type=config.prediction_type,
+            timestep_spacing=config.timestep_spacing,
         )
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 

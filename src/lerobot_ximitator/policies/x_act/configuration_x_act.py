@@ -29,15 +29,19 @@ PRESETS: dict[str, dict[str, Any]] = {"cpu": CPU_PRESET}
 
 @dataclass
 class XACTPoseHeadConfig(PoseHeadConfig):
-    """x_act's pose head: the shared lightweight head, sampled with 2 DDIM steps instead of 10.
+    """x_act's pose head: the shared lightweight head, sampled with ONE DDIM step from t = T-1.
 
-    ACT predicts its action chunk in one pass, so at 10 steps the pose head doubles x_act's chunk at
-    batch 1 (benchmarks/results/x_act_vs_act.txt); 2 and 3 steps gave the same pose error as 10 on the main job's
-    checkpoint (benchmarks/results/main_job_x_act.txt). ``--policy.interaction.pose_head.num_inference_steps``
-    changes it (also at evaluation time).
+    ACT predicts its action chunk in one pass, so at x_dp3's 10 steps the pose head doubles x_act's
+    chunk at batch 1 (benchmarks/results/x_act_vs_act.txt). The head predicts the clean chunk
+    ("sample"), so one step from pure noise at the last training timestep ("trailing" spacing) is its
+    x0 prediction, a case it was trained on; on the main job's checkpoint it gave the same pose error
+    and success as 2, 3 and 10 steps (benchmarks/results/main_job_x_act.txt).
+    ``--policy.interaction.pose_head.num_inference_steps`` / ``.timestep_spacing`` change it (also at
+    evaluation time).
     """
 
-    num_inference_steps: int | None = 2
+    num_inference_steps: int | None = 1
+    timestep_spacing: str = "trailing"
 
 
 @dataclass
@@ -69,7 +73,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
     Args:
         interaction: N, lambda, condition noise, the condition-token layers and the pose head; see
             :class:`~lerobot_ximitator.core.interaction.InteractionConfig` (``fusion`` is "concat";
-            the pose head samples with 2 DDIM steps, :class:`XACTPoseHeadConfig`).
+            the pose head samples with 1 DDIM step from t = T-1, :class:`XACTPoseHeadConfig`).
         pose_feature: the ``observation.object_pose`` training target (shape (9n,)), moved out of
             ``input_features`` so that the policy never asks the env for it.
         preset: None, or "cpu" (:data:`CPU_PRESET`).

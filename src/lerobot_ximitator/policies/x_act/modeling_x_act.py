@@ -184,6 +184,18 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
         adopt_dataset_observation_settings(config, kwargs.get("dataset_meta"))
         self.reset()
 
+    def eval(self) -> XACTPolicy:
+        """``nn.Module.eval()``, skipped when the policy and its direct parts are in eval mode already.
+
+        ACT's ``select_action`` calls ``eval()`` at every step (to undo a ``train()`` made while the
+        action queue is consumed). For x_act that walks 342 modules, about 1 ms a step on 2 CPU cores
+        and three times ACT's walk (the pose head and the condition layers are many small modules).
+        The check still catches ``policy.train()`` and ``policy.model.train()``.
+        """
+        if not self.training and not any(m.training for m in self.children()):
+            return self
+        return super().eval()
+
     def reset(self) -> None:
         """Clear the action queue and the history of every row (lerobot-eval calls it when episodes start)."""
         super().reset()

@@ -20,8 +20,9 @@ shared random state: its noise comes from its own generator, seeded on the calle
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 
 import torch
 from torch import Tensor
@@ -45,11 +46,22 @@ def _worker() -> ThreadPoolExecutor:
         return _executor
 
 
+@contextmanager
+def _one_intra_op_thread() -> Iterator[None]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _single_threaded() -> None:
     # The pose job is small (batch-1 UNet calls): intra-op threads do not speed it up, and a second
     # OpenMP thread team next to the caller's oversubscribes the cores and slows the caller's own
     # parallel regions (on 2 cores it doubled ACT's chunk time: benchmarks/results/x_act_vs_act.txt).
-    # The worker's OpenMP / MKL thread counts are per thread, so this leaves the caller's alone.
+    # The worker's OpenMP / MKL thread counts are per thread, so this leaves the caller's alone. The
+    # inline path (async_pose_branch=false) runs the job on one thread too: same numbers either way.
     torch.get_num_threads()  # first torch's lazy per-thread init, which would later undo the next line
     torch.set_num_threads(1)
 
@@ -77,7 +89,8 @@ class PoseJob:
         self._poses: Tensor | None = None
         self._future: Future | None = None
         if not background:
-            with torch.no_grad():
+            # One intra-op thread, as on the worker: the same reduction order, so bit-identical poses.
+            with torch.no_grad(), _one_intra_op_thread():
                 self._poses = compute()
             return
         stream = torch.cuda.current_stream(device) if device.type == "cuda" else None

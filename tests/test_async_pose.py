@@ -126,6 +126,8 @@ def test_a_failing_pose_head_surfaces_at_the_next_chunk_and_clears_the_history(p
     policy.select_action(obs_fn(2, seed=k))  # the action of chunk 2 still comes back
     for t in range(1, k):
         policy.select_action(obs_fn(2, seed=k + t))  # the rest of chunk 2 comes from the queue
+    with pytest.raises(RuntimeError, match="pose head exploded"):
+        policy.current_pose  # noqa: B018  (the diagnostics ask first)
     with pytest.raises(RuntimeError, match="pose branch of the previous chunk failed.*pose head exploded"):
         policy.select_action(obs_fn(2, seed=2 * k))  # chunk 3 needs chunk 2's poses
     # Nothing stale is left: the history is empty and the next chunk has no past.
@@ -175,3 +177,28 @@ def test_switch_on_and_off_agree_on_cuda(policy_type):
     got, want = _episode(background, cuda_obs, steps), _episode(inline, cuda_obs, steps)
     for t in range(steps):
         assert torch.equal(got[0][t], want[0][t]) and torch.equal(got[1][t], want[1][t]), f"step {t}"
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork")
+def test_a_forked_child_gets_its_own_worker():
+    """Only the forking thread survives a fork: a child must not queue jobs on its parent's dead worker."""
+    import multiprocessing
+
+    policy, obs_fn = _x_dp3()
+    policy.select_action(obs_fn(2))  # the parent's worker thread exists now
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_child_rollout, args=(policy, queue))
+    child.start()
+    child.join(timeout=60)
+    if child.is_alive():  # hung on the parent's worker
+        child.kill()
+    assert child.exitcode == 0 and queue.get(timeout=5) == [8, 8]
+
+
+def _child_rollout(policy, queue) -> None:
+    torch.set_num_threads(1)  # as DataLoader workers do: the parent's OpenMP pool does not survive a fork
+    policy.reset()
+    for t in range(9):  # two chunks: the second settles the first one's pose job
+        policy.select_action(env_obs(2, seed=t))
+    queue.put(policy.interaction.history.num_filled.tolist())

@@ -19,6 +19,7 @@ shared random state: its noise comes from its own generator, seeded on the calle
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -66,6 +67,16 @@ def _single_threaded() -> None:
     torch.set_num_threads(1)
 
 
+def _forget_worker_in_child() -> None:
+    # A forked child has no worker thread (only the forking thread survives a fork): make a new one
+    # on demand instead of queueing jobs that nothing would run.
+    global _executor, _executor_lock
+    _executor, _executor_lock = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_worker_in_child)
+
+
 def pose_generator(device: torch.device) -> torch.Generator:
     """A generator for one pose job, seeded from the global torch RNG (on the caller's thread).
 
@@ -87,6 +98,7 @@ class PoseJob:
 
     def __init__(self, compute: Callable[[], Tensor], background: bool, device: torch.device):
         self._poses: Tensor | None = None
+        self._error: Exception | None = None
         self._future: Future | None = None
         if not background:
             # One intra-op thread, as on the worker: the same reduction order, so bit-identical poses.
@@ -101,10 +113,15 @@ class PoseJob:
         return self._future is None or self._future.done()
 
     def result(self) -> Tensor:
-        """The poses (B, K, 9n), waiting for the worker if needed. Re-raises the job's exception."""
+        """The poses (B, K, 9n), waiting for the worker if needed. Re-raises the job's exception (every time)."""
         if self._future is not None:
             future, self._future = self._future, None
-            self._poses = future.result()  # raises what the job raised
+            try:
+                self._poses = future.result()
+            except Exception as exc:  # kept: the history and current_pose may both ask
+                self._error = exc
+        if self._error is not None:
+            raise self._error
         return self._poses
 
     def discard(self) -> None:

@@ -205,8 +205,9 @@ class PoseActionInteraction(nn.Module):
         )
         self._history = ChunkHistory(config.n_cond_steps)
         self._pending: PendingChunk | None = None  # the last chunk, not yet in the history
-        self._reported: tuple[PendingChunk, int] | None = None  # (chunk, step) of current_pose
+        self._current: PendingChunk | None = None  # the newest chunk, whose actions are being returned
         self._next_step = 0  # the step of the current chunk whose action is returned next
+        self._reported: tuple[PendingChunk, int] | None = None  # (chunk, step) of current_pose
 
     # --- inference state: the history of executed chunks -------------------------------------
     #
@@ -225,8 +226,7 @@ class PoseActionInteraction(nn.Module):
         """Forget the history and any pending chunk: the next chunk of every row has no past."""
         if self._pending is not None:
             self._pending.job.discard()
-        self._pending = None
-        self._reported = None
+        self._pending = self._current = self._reported = None
         self._history.reset()
 
     def settle(self) -> None:
@@ -242,7 +242,7 @@ class PoseActionInteraction(nn.Module):
             poses = pending.poses()
         except RuntimeError:
             self._history.reset()
-            self._reported = None
+            self._current = self._reported = None
             raise
         self._history.append(pending.actions, poses)
 
@@ -272,13 +272,13 @@ class PoseActionInteraction(nn.Module):
             return executed(self.predict_poses(context, past_actions, has_past, generator))
 
         job = PoseJob(compute, background=self.config.async_pose_branch, device=actions.device)
-        self._pending = PendingChunk(actions, job)
+        self._pending = self._current = PendingChunk(actions, job)
         self._reported = None
         self._next_step = 0
 
     def advance(self) -> None:
         """One action of the current chunk was returned: its pose becomes ``current_pose``."""
-        chunk = self._pending or (self._reported[0] if self._reported else None)
+        chunk = self._current
         if chunk is None or self._next_step >= chunk.actions.shape[1]:
             self._reported = None
             return

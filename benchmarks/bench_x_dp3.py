@@ -305,10 +305,13 @@ def main() -> None:
     for p in (dp3, xdp3):
         prepare_eval(p)
     xdp3.config.interaction.async_pose_branch = False  # the compute of both heads, in sequence
+    xdp3_10 = copy.deepcopy(xdp3)  # same weights and history; the pose head at 10 DDIM steps (the old default)
+    xdp3_10.interaction.pose_head.num_inference_steps = 10
     t = interleaved(
         {
             "dp3": lambda: dp3.predict_action_chunk(obs),
             "x_dp3": lambda: xdp3.predict_action_chunk(obs),
+            "x_dp3_10": lambda: xdp3_10.predict_action_chunk(obs),
             "x_dp3_action": lambda: xdp3_action_only(xdp3, obs),
             "x_dp3_pose": lambda: xdp3_pose_only(xdp3, obs),
         },
@@ -316,6 +319,7 @@ def main() -> None:
     )
     row("chunk, batch 1, action+pose (ms)", t["dp3"] * 1e3, t["x_dp3"] * 1e3, "{:.2f}", GOALS["chunk"])
     row("chunk, batch 1, action path only (ms)", t["dp3"] * 1e3, t["x_dp3_action"] * 1e3, "{:.2f}")
+    row("  pose head at 10 DDIM steps (ms)", t["dp3"] * 1e3, t["x_dp3_10"] * 1e3, "{:.2f}")
     row("  x_dp3 pose branch alone (ms)", t["dp3"] * 1e3, t["x_dp3_pose"] * 1e3, "{:.2f}")
     xdp3.config.interaction.async_pose_branch = True
 
@@ -328,11 +332,13 @@ def main() -> None:
     tta = {n: Timing(statistics.median(v), min(v)) for n, v in ms.items()}
     row("time to action, batch 1 (ms)", tta["dp3"], tta["x_dp3"], "{:.2f}", GOALS["time_to_action"])
     row("  x_dp3 with async_pose_branch=false (ms)", tta["dp3"], tta["x_dp3_inline"], "{:.2f}")
-    loop = episode_loop({"dp3": dp3, "x_dp3": xdp3, "x_dp3_inline": inline}, loop_env(), loop_batch,
+    xdp3_10.config.interaction.async_pose_branch = True
+    loop = episode_loop({"dp3": dp3, "x_dp3": xdp3, "x_dp3_inline": inline, "x_dp3_10": xdp3_10}, loop_env(), loop_batch,
                         episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED)  # fmt: skip
     rate = {n: v["steps_per_s"] for n, v in loop.items()}
     row(f"episode loop, {LOOP_TASK} (steps/s)", rate["dp3"], rate["x_dp3"], "{:.1f}", GOALS["loop_rate"], at_least=True)
     row("  x_dp3 with async_pose_branch=false (steps/s)", rate["dp3"], rate["x_dp3_inline"], "{:.1f}")
+    row("  x_dp3, pose head at 10 DDIM steps (steps/s)", rate["dp3"], rate["x_dp3_10"], "{:.1f}")
     row("  loop: select_action at a boundary (ms)", loop["dp3"]["boundary_ms"], loop["x_dp3"]["boundary_ms"], "{:.1f}")
     row("  loop: any other step (ms)", loop["dp3"]["other_ms"], loop["x_dp3"]["other_ms"], "{:.1f}")
 
@@ -368,7 +374,8 @@ def main() -> None:
         f"sizes:   {NUM_POINTS} points, state {STATE_DIM}, action {ACTION_DIM}, pose {POSE_DIM}; horizon {dp3.config.horizon}, "
         f"n_obs_steps {dp3.config.n_obs_steps}, N {xdp3.config.interaction.n_cond_steps}; action head down_dims "
         f"{tuple(dp3.config.action_head.down_dims)}, pose head down_dims {tuple(inter.pose_head.config.down_dims)}, "
-        f"{dp3.config.action_head.num_inference_steps} DDIM steps each",
+        f"{dp3.config.action_head.num_inference_steps} DDIM steps ({dp3.config.action_head.timestep_spacing} spacing) for "
+        f"the action head, {inter.pose_head.num_inference_steps} ({inter.pose_head.config.timestep_spacing}) for the pose head",
         f"loop:    {reps['loop'][0]} episodes x {reps['loop'][1]} steps per policy (rate from step K on), time to action "
         f"{reps['action']} boundaries (+2 warm-up)",
         f"repeats: train {reps['train'][0]} (+{reps['train'][1]} warm-up), chunk {reps['chunk'][0]} (+{reps['chunk'][1]}), "

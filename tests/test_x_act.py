@@ -233,9 +233,9 @@ def test_a_nested_option_on_the_command_line_keeps_the_other_defaults(policy_typ
     light = PoseHeadConfig()
     assert cfg.interaction.pose_head.down_dims == light.down_dims == (64, 128)
     assert cfg.interaction.pose_head.diffusion_step_embed_dim == light.diffusion_step_embed_dim
-    if policy_type == "x_act":  # x_act's own pose-head defaults survive a sibling option
-        assert cfg.interaction.pose_head.num_inference_steps == 1
-        assert cfg.interaction.pose_head.timestep_spacing == "trailing"
+    assert cfg.interaction.pose_head.timestep_spacing == light.timestep_spacing == "trailing"
+    if "num_inference_steps" not in args[0]:  # the one-step default survives a sibling option
+        assert cfg.interaction.pose_head.num_inference_steps == light.num_inference_steps == 1
 
 
 def test_the_pose_target_is_min_max_normalised_under_acts_mean_std_mapping():

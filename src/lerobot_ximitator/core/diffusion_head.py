@@ -95,15 +95,26 @@ class DiffusionHeadConfig:
 
 @dataclass
 class PoseHeadConfig(DiffusionHeadConfig):
-    """The lightweight pose head: a 2-stage UNet, about 1/5 of DP3-simple's action UNet.
+    """The lightweight pose head: a 2-stage UNet, about 1/5 of DP3-simple's action UNet, sampled in
+    ONE DDIM step from pure noise at the last training timestep ("trailing" spacing).
+
+    The head predicts the clean chunk ("sample"), so that one step is its x0 prediction, a case it is
+    trained on. On two checkpoints (x_dp3 and x_act, door-open-v3) one step gave the same pose error
+    and success as 10 leading steps (benchmarks/results/pose_head_steps.txt), at a tenth of the cost
+    (x_dp3's pose branch at 10 steps is a quarter of DP3's whole chunk, and slows the episode loop on
+    2 cores even off the critical path: benchmarks/results/x_dp3_vs_dp3.txt).
+    ``--policy.interaction.pose_head.num_inference_steps`` / ``.timestep_spacing`` change it, also at
+    evaluation time.
 
     A class of its own (not a ``DiffusionHeadConfig`` made by a factory) because draccus builds a
     nested config from the class defaults as soon as one of its fields is given on the command line:
-    ``--policy.interaction.pose_head.num_inference_steps=2`` must keep these sizes.
+    ``--policy.interaction.pose_head.down_dims=[64,128]`` must keep these defaults.
     """
 
     down_dims: tuple[int, ...] = (64, 128)
     diffusion_step_embed_dim: int = 64
+    num_inference_steps: int | None = 1
+    timestep_spacing: str = "trailing"
 
 
 class DiffusionChunkHead(nn.Module):

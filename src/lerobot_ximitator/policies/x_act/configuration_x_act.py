@@ -9,7 +9,6 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import PolicyFeature
 from lerobot.policies.act.configuration_act import ACTConfig
 
-from lerobot_ximitator.core.diffusion_head import PoseHeadConfig
 from lerobot_ximitator.core.interaction import InteractionConfig
 from lerobot_ximitator.core.x_policy import InteractionConfigMixin
 
@@ -25,30 +24,6 @@ Fills these fields where they are left at LeRobot's defaults (a value given on t
 kept). Use it with 128x128 (or smaller) images; benchmarks/results/x_act_vs_act.txt has its cost."""
 
 PRESETS: dict[str, dict[str, Any]] = {"cpu": CPU_PRESET}
-
-
-@dataclass
-class XACTPoseHeadConfig(PoseHeadConfig):
-    """x_act's pose head: the shared lightweight head, sampled with ONE DDIM step from t = T-1.
-
-    ACT predicts its action chunk in one pass, so at x_dp3's 10 steps the pose head doubles x_act's
-    chunk at batch 1 (benchmarks/results/x_act_vs_act.txt). The head predicts the clean chunk
-    ("sample"), so one step from pure noise at the last training timestep ("trailing" spacing) is its
-    x0 prediction, a case it was trained on; on the main job's checkpoint it gave the same pose error
-    and success as 2, 3 and 10 steps (benchmarks/results/main_job_x_act.txt).
-    ``--policy.interaction.pose_head.num_inference_steps`` / ``.timestep_spacing`` change it (also at
-    evaluation time).
-    """
-
-    num_inference_steps: int | None = 1
-    timestep_spacing: str = "trailing"
-
-
-@dataclass
-class XACTInteractionConfig(InteractionConfig):
-    """The interaction settings with x_act's pose head defaults (a class, not a factory, for draccus)."""
-
-    pose_head: XACTPoseHeadConfig = field(default_factory=XACTPoseHeadConfig)
 
 
 @PreTrainedConfig.register_subclass("x_act")
@@ -73,7 +48,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
     Args:
         interaction: N, lambda, condition noise, the condition-token layers and the pose head; see
             :class:`~lerobot_ximitator.core.interaction.InteractionConfig` (``fusion`` is "concat";
-            the pose head samples with 1 DDIM step from t = T-1, :class:`XACTPoseHeadConfig`).
+            the shared pose head, one DDIM step from t = T-1).
         pose_feature: the ``observation.object_pose`` training target (shape (9n,)), moved out of
             ``input_features`` so that the policy never asks the env for it.
         preset: None, or "cpu" (:data:`CPU_PRESET`).
@@ -87,7 +62,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
 
     chunk_size: int = 48
     n_action_steps: int = 8
-    interaction: XACTInteractionConfig = field(default_factory=XACTInteractionConfig)
+    interaction: InteractionConfig = field(default_factory=InteractionConfig)
     pose_feature: PolicyFeature | None = None
     preset: str | None = None
     cache_decoded_frames: bool = False

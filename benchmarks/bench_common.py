@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import lerobot
+import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
@@ -197,6 +198,12 @@ def time_to_action(
     return times
 
 
+def _drive_actions(steps: int, shape: tuple[int, ...], seed: int) -> np.ndarray:
+    """(steps, *shape) smooth random actions in [-1, 1]: a random walk, clipped."""
+    rng = np.random.default_rng(seed)
+    return np.clip(np.cumsum(rng.normal(0.0, 0.15, (steps, *shape)), axis=0), -1, 1).astype(np.float32)
+
+
 def episode_loop(
     policies: dict[str, torch.nn.Module],
     env_cfg,
@@ -211,6 +218,11 @@ def episode_loop(
     ``env_cfg`` env (LeRobot's vector env of 1). The rate counts from the second chunk on (the
     first chunk of an episode has no past and warms caches). An X- policy's pose branch runs
     while the env steps, as in lerobot-eval.
+
+    Every policy's action is computed and waited for, but the env is stepped with the same
+    smooth random action sequence for every policy (seeded per episode): with untrained weights
+    each policy would drive the arm along its own path, and MetaWorld's step cost depends on the
+    path (contacts, what the camera sees) by more than the difference being measured.
 
     Returns, per policy: ``steps_per_s`` (steps after the first chunk / their wall time),
     ``boundary_ms`` (median select_action time at the chunk boundaries with a past) and
@@ -229,6 +241,7 @@ def episode_loop(
                 obs, _ = env.reset(seed=[seed + episode])
                 policy.reset()
                 torch.manual_seed(seed + episode)
+                drive = _drive_actions(steps, env.action_space.shape, seed + episode)
                 start = None
                 for t in range(steps):
                     if t == k:
@@ -236,8 +249,9 @@ def episode_loop(
                     t0 = time.perf_counter()
                     with torch.no_grad():
                         action = policy.select_action(to_batch(obs))
+                    action = action.cpu()  # waits for the device, as lerobot-eval does
                     t1 = time.perf_counter()
-                    obs, *_ = env.step(action.clamp(-1, 1).cpu().numpy())
+                    obs, *_ = env.step(drive[t])
                     t2 = time.perf_counter()
                     if t % k == 0 and t >= first_with_past:
                         stats[name]["boundary"].append(t1 - t0)

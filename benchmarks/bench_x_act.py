@@ -373,7 +373,7 @@ def main() -> None:
         "(condition tokens both ways, ACT with F_pose, pose head), both heads in sequence (the compute). action path "
         "only = what an action waits for. time to action = select_action at a chunk boundary with the pose branch in "
         "the background (the default), its pose branch collected after the timer; episode loop = x_metaworld "
-        "stepping between select_action calls, no normalisation.",
+        "stepping between select_action calls, driven by the same random-walk actions for every policy.",
         f"data: SYNTHETIC frames (dataset written in {make_s:.0f} s, LeRobot's default video encoder); readers "
         f"{readers}; frames per sample {windows}",
         f"wall time {time.perf_counter() - started:.0f} s; load average at start {load_start}, at end {loadavg()} "

@@ -392,7 +392,7 @@ def main() -> None:
         "F_vis and the past ACTIONS, so it is off the action's critical path.",
         "chunk = predict_action_chunk with both heads in sequence (the compute); time to action = select_action at "
         "a chunk boundary with the pose branch in the background (the default), its pose branch collected after "
-        "the timer; episode loop = x_metaworld stepping between select_action calls, no normalisation.",
+        "the timer; episode loop = x_metaworld stepping between select_action calls, driven by the same random-walk actions for every policy.",
         f"frames loaded per sample: {info['windows']}",
         f"dataset reader: {info['reader']} (LEROBOT_XIMITATOR_FAST_READS={os.environ.get('LEROBOT_XIMITATOR_FAST_READS', 'unset')})",
         f"adapter installed: {windows.is_installed()}; wall time {time.perf_counter() - started:.0f} s; "

@@ -60,7 +60,8 @@ def _one_intra_op_thread() -> Iterator[None]:
 def _single_threaded() -> None:
     # The pose job is small (batch-1 UNet calls): intra-op threads do not speed it up, and a second
     # OpenMP thread team next to the caller's oversubscribes the cores and slows the caller's own
-    # parallel regions (on 2 cores it doubled ACT's chunk time: benchmarks/results/x_act_vs_act.txt).
+    # parallel regions (on 2 cores, ACT's chunk took about twice as long once a 2-thread pose worker
+    # had run, in a diagnostic run of benchmarks/bench_x_act.py's rows).
     # The worker's OpenMP / MKL thread counts are per thread, so this leaves the caller's alone. The
     # inline path (async_pose_branch=false) runs the job on one thread too: same numbers either way.
     torch.get_num_threads()  # first torch's lazy per-thread init, which would later undo the next line
@@ -107,10 +108,6 @@ class PoseJob:
             return
         stream = torch.cuda.current_stream(device) if device.type == "cuda" else None
         self._future = _worker().submit(_run, compute, stream)
-
-    @property
-    def done(self) -> bool:
-        return self._future is None or self._future.done()
 
     def result(self) -> Tensor:
         """The poses (B, K, 9n), waiting for the worker if needed. Re-raises the job's exception (every time)."""

@@ -87,3 +87,57 @@ def test_trailing_spacing_starts_every_sampler_from_the_last_training_timestep()
         head.unet.forward = lambda x, t, global_cond, real=real: seen.append(t.tolist()) or real(x, t, global_cond)
         head.sample(torch.zeros(2, 8))
     assert seen == [[99, 99], [99, 99], [49, 49], [0, 0]]
+
+
+# --- readout (X-RISE's Cond) -------------------------------------------------------------------
+
+
+def _readouts(batch: int, d: int, seed: int = 0):
+    """A stand-in for a transformer decoder over a per-row memory: readout = tanh(query @ W + memory)."""
+    from lerobot_ximitator.core.conditions import Readouts
+
+    g = torch.Generator().manual_seed(seed)
+    memory, weight = torch.randn(batch, d, generator=g), torch.randn(d, d, generator=g)
+    base = torch.randn(batch, d, generator=g)
+    calls = []
+
+    def decode(query):
+        calls.append(query.shape)
+        return torch.tanh(query @ weight + memory)
+
+    return Readouts(base=base, decode=decode), calls
+
+
+def test_readout_cond_uses_the_projected_past_as_the_decoder_query_and_the_base_readout_without_past():
+    inter = PoseActionInteraction(
+        InteractionConfig(fusion="readout", n_cond_steps=4, projector_hidden_dim=16, projector_num_layers=2),
+        action_dim=4, pose_dim=9, feature_dim=32, horizon=16,
+    )  # fmt: skip
+    cond = inter.cond
+    assert cond.pose_cond_dim == 32 and isinstance(cond.phi_a.net[1], torch.nn.ReLU)
+    context, calls = _readouts(3, 32)
+    past_actions, past_poses = torch.randn(3, 4, 4), torch.randn(3, 4, 9)
+    has_past = torch.tensor([True, False, True])
+    action_cond, pose_cond = inter.conditions(context, past_actions, past_poses, has_past)
+    # rows with a past: the decoder's readout for phi(past), with nothing of the base readout added
+    assert torch.equal(action_cond[has_past], context.decode(cond.phi_a(past_poses))[has_past])
+    assert torch.equal(pose_cond[has_past], context.decode(cond.phi_p(past_actions))[has_past])
+    # the row without a past: exactly the base readout, whatever its past chunk holds
+    assert torch.equal(action_cond[1], context.base[1]) and torch.equal(pose_cond[1], context.base[1])
+    other, _ = inter.conditions(context, past_actions * 5, past_poses * 5, has_past)
+    assert torch.equal(other[1], context.base[1]) and not torch.allclose(other[0], action_cond[0])
+    # no row has a past: the decoder is not run at all
+    calls.clear()
+    a, p = inter.conditions(context, past_actions, past_poses, torch.zeros(3, dtype=torch.bool))
+    assert calls == [] and torch.equal(a, context.base) and torch.equal(p, context.base)
+
+
+def test_readout_cond_gradients_reach_phi_only_through_rows_with_a_past():
+    inter = PoseActionInteraction(
+        InteractionConfig(fusion="readout", n_cond_steps=4, projector_num_layers=2), 4, 9, 32, 16
+    )
+    context, _ = _readouts(2, 32)
+    past_poses = torch.randn(2, 4, 9, requires_grad=True)
+    out = inter.action_condition(context, past_poses, torch.tensor([True, False]))
+    out.sum().backward()
+    assert past_poses.grad[0].abs().sum() > 0 and torch.equal(past_poses.grad[1], torch.zeros(4, 9))

@@ -16,6 +16,10 @@ concat    X-ACT     per-step tokens -> self-attention -> cross-attention  the ba
                     to the visual tokens; the action side returns the     sequence without the
                     pose tokens for the base's encoder sequence, the      tokens; pose side:
                     pose side pools (:class:`ConcatCond`)                 pooled F_vis alone
+readout   X-RISE    MLP(flattened chunk) is the readout query of the      the base readout
+                    base's transformer decoder over the shared encoder
+                    memory; that readout alone is the condition, no
+                    addition of F_vis (:class:`ReadoutCond`)
 ========  ========  ===================================================  =======================
 
 Every ``pose(...)`` returns a (B, pose_cond_dim) vector: the global condition of the shared pose
@@ -25,9 +29,11 @@ condition, or tokens to put into its transformer).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import torch
 from torch import Tensor, nn
 
 
@@ -42,16 +48,27 @@ def _gate(feature: Tensor, has_past: Tensor) -> Tensor:
 
 
 class MLPProjector(nn.Module):
-    """phi: an MLP on the flattened chunk. (B, N, D) -> (B, out_dim)."""
+    """phi: an MLP on the flattened chunk. (B, N, D) -> (B, out_dim).
 
-    def __init__(self, n_steps: int, step_dim: int, out_dim: int, hidden_dim: int, num_layers: int):
+    ``activation`` between the layers: Mish (X-DP3, as DP3's MLPs) or ReLU (X-RISE's projectors).
+    """
+
+    def __init__(
+        self,
+        n_steps: int,
+        step_dim: int,
+        out_dim: int,
+        hidden_dim: int,
+        num_layers: int,
+        activation: type[nn.Module] = nn.Mish,
+    ):
         super().__init__()
         dims = [n_steps * step_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
         layers: list[nn.Module] = []
         for i in range(num_layers):
             layers.append(nn.Linear(dims[i], dims[i + 1]))
             if i < num_layers - 1:
-                layers.append(nn.Mish())
+                layers.append(activation())
         self.net = nn.Sequential(*layers)
 
     def forward(self, chunk: Tensor) -> Tensor:
@@ -262,5 +279,71 @@ class ConcatCond(nn.Module):
         return context.pooled() + _gate(f_act, has_past)
 
 
-CONDS: dict[str, type[AddCond] | type[ConcatCond]] = {"add": AddCond, "concat": ConcatCond}
+# --------------------------------------------------------------------------------------------
+# readout (X-RISE)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Readouts:
+    """F_vis as X-RISE's Cond takes it: the base policy's readout, and the same readout for other queries.
+
+    base: (B, d) the base policy's own readout (its learned query over the encoder memory).
+    decode: (B, d) queries -> (B, d) readouts of the base's transformer decoder over the SAME encoder
+        memory (computed once per observation; the base supplies this function).
+    """
+
+    base: Tensor
+    decode: Callable[[Tensor], Tensor]
+
+
+class ReadoutCond(nn.Module):
+    """X-RISE's Cond: the projected past chunk replaces the base's readout query. Context = :class:`Readouts`.
+
+    phi_a(P_prev) and phi_p(A_prev) are (B, d) queries; each branch's condition is the decoder's
+    readout for its query, on its own ("sufficiently informative without further concatenating",
+    paper section 3.3). Rows without a past get the base readout.
+
+    Args:
+        n_steps: N. action_dim, pose_dim: sizes of one step of each chunk.
+        d_model: the base transformer's width (query and readout size).
+        hidden_dim, num_layers: phi's MLP (the authors' X-RISE: one hidden layer of 256, ReLU).
+    """
+
+    def __init__(
+        self, n_steps: int, action_dim: int, pose_dim: int, d_model: int, hidden_dim: int, num_layers: int
+    ):
+        super().__init__()
+        self.phi_a = MLPProjector(n_steps, pose_dim, d_model, hidden_dim, num_layers, nn.ReLU)  # past poses ->
+        self.phi_p = MLPProjector(n_steps, action_dim, d_model, hidden_dim, num_layers, nn.ReLU)  # past actions ->
+        self.pose_cond_dim = d_model
+
+    @classmethod
+    def from_config(
+        cls, config: Any, action_dim: int, pose_dim: int, feature_dim: int, **_base: Any
+    ) -> ReadoutCond:
+        """From an InteractionConfig; feature_dim is the base transformer's d_model."""
+        n, hidden, layers = config.n_cond_steps, config.projector_hidden_dim, config.projector_num_layers
+        return cls(n, action_dim, pose_dim, feature_dim, hidden, layers)
+
+    @staticmethod
+    def _readout(context: Readouts, query: Tensor, has_past: Tensor) -> Tensor:
+        if not bool(has_past.any()):
+            return context.base
+        return torch.where(has_past.unsqueeze(-1), context.decode(query), context.base)
+
+    def action(self, context: Readouts, past_poses: Tensor, has_past: Tensor) -> Tensor:
+        """past_poses (B, N, pose_dim), has_past (B,) -> the action head's condition (B, d)."""
+        return self._readout(context, self.phi_a(past_poses), has_past)
+
+    def pose(self, context: Readouts, past_actions: Tensor, has_past: Tensor) -> Tensor:
+        """past_actions (B, N, action_dim), has_past (B,) -> the pose head's condition (B, d)."""
+        return self._readout(context, self.phi_p(past_actions), has_past)
+
+
+CONDS: dict[str, type[AddCond] | type[ConcatCond] | type[ReadoutCond]] = {
+    "add": AddCond,
+    "concat": ConcatCond,
+    "readout": ReadoutCond,
+}
 """``interaction.fusion`` -> the Cond class (built with its ``from_config``)."""

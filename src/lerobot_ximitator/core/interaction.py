@@ -44,10 +44,12 @@ class InteractionConfig:
             (the rotation columns are not rescaled by normalisation; they lie in [-1, 1]).
         fusion: the Cond operator and its phi (see :mod:`lerobot_ximitator.core.conditions`):
             "add" = F_vis + MLP(chunk) (X-DP3); "concat" = per-step tokens refined by self- and
-            cross-attention, joining the base transformer's input (X-ACT). None = the policy type's
+            cross-attention, joining the base transformer's input (X-ACT); "readout" = MLP(chunk) as
+            the readout query of the base's transformer decoder (X-RISE). None = the policy type's
             own (each type supports the values its base can take).
-        projector_hidden_dim: hidden width of the "add" phi MLP.
-        projector_num_layers: number of Linear layers of the "add" phi MLP (the paper's X-DP3 uses 3).
+        projector_hidden_dim: hidden width of the "add" / "readout" phi MLP.
+        projector_num_layers: number of Linear layers of that MLP (the paper's X-DP3 uses 3, the
+            authors' X-RISE 2).
         condition_self_attention_layers: self-attention layers over the N condition tokens ("concat").
         condition_cross_attention_layers: cross-attention layers from the condition tokens to the
             visual tokens ("concat"). Width, heads and dropout are the base's.

@@ -125,6 +125,16 @@ class RatioTable:
         )
 
 
+def report(lines: list[str], out: Path | None) -> None:
+    """Print a results file's lines, and write them to ``out`` (unless None)."""
+    text = "\n".join(lines) + "\n"
+    print("\n" + text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"written to {out}")
+
+
 def render_table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
     """Aligned text lines: first column left-aligned, the last as is, the others right-aligned."""
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]

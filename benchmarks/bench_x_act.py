@@ -59,6 +59,7 @@ from bench_common import (  # noqa: E402
     loader_pass,
     machine,
     render_table,
+    report,
     time_to_action,
     verdict,
 )
@@ -379,12 +380,7 @@ def main() -> None:
         f"wall time {time.perf_counter() - started:.0f} s; load average at start {load_start}, at end {loadavg()} "
         "(other processes share the cores: trust the ratios more than the absolute times)",
     ]
-    text = "\n".join(lines) + "\n"
-    print("\n" + text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
-        print(f"written to {out}")
+    report(lines, out)
 
 
 if __name__ == "__main__":

@@ -58,6 +58,7 @@ from bench_common import (  # noqa: E402
     loader_pass,
     machine,
     render_table,
+    report,
     time_to_action,
 )
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
@@ -398,12 +399,7 @@ def main() -> None:
         f"adapter installed: {windows.is_installed()}; wall time {time.perf_counter() - started:.0f} s; "
         f"load average at start {load_start}, at end {loadavg()} (other processes share the cores: see README)",
     ]
-    text = "\n".join(lines) + "\n"
-    print("\n" + text)
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
-        print(f"written to {out}")
+    report(lines, out)
 
 
 if __name__ == "__main__":

@@ -24,10 +24,9 @@ from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.sampler import EpisodeAwareSampler
 from lerobot.datasets.video_utils import FrameTimestampError
 from lerobot.policies.act.configuration_act import ACTConfig
-from torch.utils.data import DataLoader, default_collate, get_worker_info
+from loaders import REPORT_KEYS, lerobot_train_batches
 
 import lerobot_ximitator  # noqa: F401  (installs the adapter)
 from lerobot_ximitator.data import frame_cache, windows
@@ -433,51 +432,21 @@ def test_the_cache_is_not_pickled(video):
     assert set(copy.reader.cached_video_keys) == set(CAMERAS)  # rebuilt in the new "process"
 
 
-def _collate_reporting_reader(samples: list[dict]) -> dict:
-    batch = default_collate(samples)
-    info = get_worker_info()
-    reader = info.dataset.reader if info is not None else None
-    batch["_reader"] = type(reader).__name__
-    batch["_videos"] = tuple(getattr(reader, "cached_video_keys", ()))
-    batch["_pid"] = os.getpid()
-    return batch
-
-
-def _batches(ds: LeRobotDataset, num_workers: int) -> list[dict]:
-    sampler = EpisodeAwareSampler(
-        ds.meta.episodes["dataset_from_index"],
-        ds.meta.episodes["dataset_to_index"],
-        episode_indices_to_use=ds.episodes,
-        shuffle=True,
-        seed=0,
-        absolute_to_relative_idx=ds.absolute_to_relative_idx,
-    )
-    loader = DataLoader(
-        ds,
-        batch_size=16,
-        sampler=sampler,
-        num_workers=num_workers,
-        multiprocessing_context="spawn" if num_workers else None,  # spawn: lerobot-train's default
-        collate_fn=_collate_reporting_reader,
-    )
-    return list(loader)
-
-
 def test_dataloader_spawn_workers_build_their_own_cache_and_give_identical_batches(video):
     cached = lerobot_factory.make_dataset(train_config(video, act(True)))
-    cached_batches = _batches(cached, num_workers=2)
+    cached_batches = lerobot_train_batches(cached, batch_size=16, num_workers=2)
     assert "_frame_cache" not in cached.reader.__dict__  # the main process never read an item
     assert {b["_pid"] for b in cached_batches} - {os.getpid()}, "batches must come from worker processes"
     # the same sampler order, read in this process by LeRobot's own reader (after the workers are gone)
     reference = LeRobotDataset(
         video.repo_id, root=video.root, delta_timestamps=cached.delta_timestamps, return_uint8=True
     )
-    reference_batches = _batches(reference, num_workers=0)
+    reference_batches = lerobot_train_batches(reference, batch_size=16, num_workers=0)
     assert len(cached_batches) == len(reference_batches) == 5
     for n, (a, b) in enumerate(zip(cached_batches, reference_batches, strict=True)):
         assert a.pop("_reader") == "FrameCachedDatasetReader"
         assert set(a.pop("_videos")) == set(CAMERAS)
-        for key in ("_reader", "_videos", "_pid"):
+        for key in REPORT_KEYS:
             b.pop(key)
-        a.pop("_pid")
+        a.pop("_pid"), a.pop("_cached")
         assert_same_item(a, b, n)

@@ -17,11 +17,10 @@ from lerobot.configs.default import DatasetConfig
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.sampler import EpisodeAwareSampler
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+from loaders import lerobot_train_batches
 from tiny_dataset import make_mixed_dataset, make_tiny_dataset
-from torch.utils.data import DataLoader, default_collate, get_worker_info
 
 import lerobot_ximitator  # noqa: F401  (installs the adapter)
 from lerobot_ximitator.data import windows
@@ -200,38 +199,6 @@ def test_episode_subset_reads_match_lerobot_at_every_index(mixed, episodes):
     )
 
 
-def _collate_reporting_reader(samples: list[dict]) -> dict:
-    """default_collate, plus which reader served the batch inside the DataLoader worker."""
-    batch = default_collate(samples)
-    info = get_worker_info()
-    reader = info.dataset.reader if info is not None else None
-    batch["_reader"] = type(reader).__name__
-    batch["_cached"] = tuple(getattr(reader, "cached_columns", ()))
-    batch["_pid"] = os.getpid()
-    return batch
-
-
-def _batches(ds: LeRobotDataset, context: str) -> list[dict]:
-    # lerobot-train's loader: EpisodeAwareSampler with a fixed seed, workers, its default spawn context
-    sampler = EpisodeAwareSampler(
-        ds.meta.episodes["dataset_from_index"],
-        ds.meta.episodes["dataset_to_index"],
-        episode_indices_to_use=ds.episodes,
-        shuffle=True,
-        seed=0,
-        absolute_to_relative_idx=ds.absolute_to_relative_idx,
-    )
-    loader = DataLoader(
-        ds,
-        batch_size=8,
-        sampler=sampler,
-        num_workers=2,
-        multiprocessing_context=context,
-        collate_fn=_collate_reporting_reader,
-    )
-    return list(loader)
-
-
 @pytest.mark.parametrize("context", ["spawn", "fork"])  # spawn: lerobot-train's default
 @pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
 def test_dataloader_with_two_workers_gives_identical_batches(tiny, context):
@@ -239,13 +206,15 @@ def test_dataloader_with_two_workers_gives_identical_batches(tiny, context):
     if context == "fork":
         fast[0]  # a cache built before the fork is inherited by the workers and must stay valid
     slow = lerobot_reference(fast)
-    fast_batches, slow_batches = _batches(fast, context), _batches(slow, context)
+    fast_batches = lerobot_train_batches(fast, batch_size=8, num_workers=2, context=context)
+    slow_batches = lerobot_train_batches(slow, batch_size=8, num_workers=2, context=context)
     assert len(fast_batches) == len(slow_batches) == 5
     assert {b["_pid"] for b in fast_batches} - {os.getpid()}, "batches must come from worker processes"
     for n, (a, b) in enumerate(zip(fast_batches, slow_batches, strict=True)):
         assert a.pop("_reader") == "ColumnCachedDatasetReader" and b.pop("_reader") == "DatasetReader"
         assert set(a.pop("_cached")) == NUMERIC_X_KEYS and b.pop("_cached") == ()
-        a.pop("_pid"), b.pop("_pid")
+        for key in ("_videos", "_pid"):
+            a.pop(key), b.pop(key)
         assert_same_item(a, b, n)
 
 

@@ -34,7 +34,7 @@ def _act_batch(obs: dict, policy, target=None, target_pad=None) -> dict:
 def test_without_a_past_x_act_is_lerobot_act_at_inference():
     policy = _no_dropout().eval()
     obs = x_act_env_obs(3)
-    ours, _ = policy.generate_chunks(obs, *policy.interaction.past(obs["observation.state"]))
+    ours, _ = policy.generate_actions(obs, *policy.interaction.past(obs["observation.state"]))
     theirs, _ = _lerobot_act_with_the_same_weights(policy)(_act_batch(obs, policy))
     torch.testing.assert_close(ours, theirs, rtol=0, atol=1e-6)
 
@@ -74,14 +74,14 @@ def test_no_past_rows_of_a_mixed_batch_are_unaffected_by_the_condition_tokens():
     n, pose_dim = policy.config.interaction.n_cond_steps, policy.config.pose_dim
     has_past = torch.tensor([True, False, True, False])
     past_actions, past_poses = torch.randn(4, n, 4), torch.randn(4, n, pose_dim)
-    mixed, _ = policy.generate_chunks(obs, past_actions, past_poses, has_past)
-    none, _ = policy.generate_chunks(obs, past_actions, past_poses, torch.zeros(4, dtype=torch.bool))
-    allp, _ = policy.generate_chunks(obs, past_actions, past_poses, torch.ones(4, dtype=torch.bool))
+    mixed, _ = policy.generate_actions(obs, past_actions, past_poses, has_past)
+    none, _ = policy.generate_actions(obs, past_actions, past_poses, torch.zeros(4, dtype=torch.bool))
+    allp, _ = policy.generate_actions(obs, past_actions, past_poses, torch.ones(4, dtype=torch.bool))
     torch.testing.assert_close(mixed[~has_past], none[~has_past], rtol=0, atol=1e-6)
     torch.testing.assert_close(mixed[has_past], allp[has_past], rtol=0, atol=1e-6)
     assert (mixed[has_past] - none[has_past]).abs().max() > 1e-4  # the tokens do act where there is a past
     # other past poses change the rows with a past only
-    other, _ = policy.generate_chunks(obs, past_actions, past_poses + 1, has_past)
+    other, _ = policy.generate_actions(obs, past_actions, past_poses + 1, has_past)
     torch.testing.assert_close(other[~has_past], mixed[~has_past], rtol=0, atol=1e-6)
     assert (other[has_past] - mixed[has_past]).abs().max() > 1e-4
 

@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
 
 import torch
 from torch import Tensor
+
+from lerobot_ximitator.threads import one_intra_op_thread
 
 _executor: ThreadPoolExecutor | None = None
 _executor_lock = threading.Lock()
@@ -47,21 +48,11 @@ def _worker() -> ThreadPoolExecutor:
         return _executor
 
 
-@contextmanager
-def _one_intra_op_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 def _single_threaded() -> None:
     # The pose job is small (batch-1 UNet calls): intra-op threads do not speed it up, and a second
     # OpenMP thread team next to the caller's oversubscribes the cores and slows the caller's own
-    # parallel regions (on 2 cores, ACT's chunk took about twice as long once a 2-thread pose worker
-    # had run, in a diagnostic run of benchmarks/bench_x_act.py's rows).
+    # parallel regions (on 2 cores: the time-to-action rows of benchmarks/bench_x_act.py with a 2-thread
+    # worker timed ACT itself far slower than its chunk row did).
     # The worker's OpenMP / MKL thread counts are per thread, so this leaves the caller's alone. The
     # inline path (async_pose_branch=false) runs the job on one thread too: same numbers either way.
     torch.get_num_threads()  # first torch's lazy per-thread init, which would later undo the next line
@@ -103,7 +94,7 @@ class PoseJob:
         self._future: Future | None = None
         if not background:
             # One intra-op thread, as on the worker: the same reduction order, so bit-identical poses.
-            with torch.no_grad(), _one_intra_op_thread():
+            with torch.no_grad(), one_intra_op_thread():
                 self._poses = compute()
             return
         stream = torch.cuda.current_stream(device) if device.type == "cuda" else None

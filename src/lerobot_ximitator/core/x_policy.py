@@ -163,18 +163,6 @@ class InteractionPolicyMixin:
         """
         raise NotImplementedError
 
-    def generate_chunks(
-        self,
-        obs: dict[str, Tensor],
-        past_actions: Tensor,
-        past_poses: Tensor,
-        has_past: Tensor,
-        noise: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor]:
-        """Both full chunks at once, in sequence: actions (B, H, Da) and poses (B, H, 9n), normalised."""
-        actions, context = self.generate_actions(obs, past_actions, past_poses, has_past, noise=noise)
-        return actions, self.interaction.predict_poses(context, past_actions, has_past)
-
     def reset(self) -> None:
         super().reset()
         # The base __init__ calls reset() before the interaction module exists.

@@ -14,7 +14,7 @@ process and then serves ``_query_videos`` from memory.
   ``from_timestamp + j / fps`` (``videos/<key>/from_timestamp`` locates the episode in the mp4 file
   that LeRobot v3 datasets share between episodes; each episode's range of the file is decoded once,
   in chunks of at most :data:`DECODE_CHUNK_BYTES`, with torch limited to one intra-op thread for the
-  duration of the build, see :func:`_one_intra_op_thread`). Depth videos stay on LeRobot's path.
+  duration of the build, see :func:`lerobot_ximitator.threads.one_intra_op_thread`). Depth videos stay on LeRobot's path.
 * **Lookup.** A query timestamp ``ts`` (episode-relative, as LeRobot passes it) maps to frame
   ``j = round(ts * fps)`` of the episode. LeRobot would decode the frame nearest to
   ``from_timestamp + ts`` and raise if it is ``tolerance_s`` or more away; the cache serves ``j`` only
@@ -46,13 +46,11 @@ Which datasets use this reader is decided in :mod:`lerobot_ximitator.data.window
 
 from __future__ import annotations
 
-import contextlib
 import inspect
 import logging
 import math
 import os
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,6 +58,8 @@ import lerobot.datasets.dataset_reader as lerobot_dataset_reader
 import numpy as np
 import torch
 from lerobot.datasets.dataset_reader import DatasetReader
+
+from lerobot_ximitator.threads import one_intra_op_thread
 
 logger = logging.getLogger(__name__)
 
@@ -108,27 +108,6 @@ def max_level_difference(a: torch.Tensor, b: torch.Tensor) -> float:
         return float((a.to(torch.int16) - b.to(torch.int16)).abs().max()) if a.numel() else 0.0
     # float32 k/255 values: round away the representation error of the division
     return round(float((a.double() - b.double()).abs().max()) * 255, 3) if a.numel() else 0.0
-
-
-@contextlib.contextmanager
-def _one_intra_op_thread() -> Iterator[None]:
-    """Run torch ops on this thread only, for the duration of a cache build.
-
-    LeRobot's decoder stacks the decoded frames one tensor per frame; above 32768 elements each copy
-    goes through torch's intra-op thread pool, and on a busy 2-core machine that cost ~2.5 ms per
-    128x128 frame (10 of the 12 s of a 2000-frame build) against a few microseconds on one thread.
-    DataLoader workers already run with one thread (PyTorch sets it); this matters for
-    ``num_workers=0``. The previous setting is restored afterwards.
-    """
-    threads = torch.get_num_threads()
-    if threads == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
 
 
 @dataclass
@@ -308,7 +287,8 @@ class FrameCachedDatasetReader(DatasetReader):
             )
             return None
         started = time.perf_counter()
-        with _one_intra_op_thread():
+        # LeRobot's decoder stacks the frames one copy each: keep those copies off the thread pool.
+        with one_intra_op_thread():
             checked = self._decode_and_check(key, episodes, frame_bytes)
         if checked is None:
             return None

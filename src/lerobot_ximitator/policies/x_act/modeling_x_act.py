@@ -188,8 +188,8 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
         """``nn.Module.eval()``, skipped when the policy and its direct parts are in eval mode already.
 
         ACT's ``select_action`` calls ``eval()`` at every step (to undo a ``train()`` made while the
-        action queue is consumed). For x_act that walks 342 modules, about 1 ms a step on 2 CPU cores
-        and three times ACT's walk (the pose head and the condition layers are many small modules).
+        action queue is consumed). For x_act that walks 342 modules against ACT's 142 (the pose head
+        and the condition layers are many small modules), a cost paid at every step for nothing.
         The check still catches ``policy.train()`` and ``policy.model.train()``.
         """
         if not self.training and not any(m.training for m in self.children()):

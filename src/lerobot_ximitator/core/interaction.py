@@ -208,8 +208,7 @@ class PoseActionInteraction(nn.Module):
         self._history = ChunkHistory(config.n_cond_steps)
         self._pending: PendingChunk | None = None  # the last chunk, not yet in the history
         self._current: PendingChunk | None = None  # the newest chunk, whose actions are being returned
-        self._next_step = 0  # the step of the current chunk whose action is returned next
-        self._reported: tuple[PendingChunk, int] | None = None  # (chunk, step) of current_pose
+        self._returned = 0  # how many of its actions select_action has returned
 
     # --- inference state: the history of executed chunks -------------------------------------
     #
@@ -228,7 +227,7 @@ class PoseActionInteraction(nn.Module):
         """Forget the history and any pending chunk: the next chunk of every row has no past."""
         if self._pending is not None:
             self._pending.job.discard()
-        self._pending = self._current = self._reported = None
+        self._pending = self._current = None
         self._history.reset()
 
     def settle(self) -> None:
@@ -244,7 +243,7 @@ class PoseActionInteraction(nn.Module):
             poses = pending.poses()
         except RuntimeError:
             self._history.reset()
-            self._current = self._reported = None
+            self._current = None
             raise
         self._history.append(pending.actions, poses)
 
@@ -275,23 +274,20 @@ class PoseActionInteraction(nn.Module):
 
         job = PoseJob(compute, background=self.config.async_pose_branch, device=actions.device)
         self._pending = self._current = PendingChunk(actions, job)
-        self._reported = None
-        self._next_step = 0
+        self._returned = 0
 
     def advance(self) -> None:
         """One action of the current chunk was returned: its pose becomes ``current_pose``."""
-        chunk = self._current
-        if chunk is None or self._next_step >= chunk.actions.shape[1]:
-            self._reported = None
-            return
-        self._reported = (chunk, self._next_step)
-        self._next_step += 1
+        self._returned += 1
 
     def current_pose(self) -> Tensor | None:
-        """(B, pose_dim) predicted pose of the frame of the last returned action (waits for its chunk)."""
-        if self._reported is None:
+        """(B, pose_dim) predicted pose of the frame of the last returned action (waits for its chunk).
+
+        None before the first action since the last reset (or after a failed pose branch).
+        """
+        chunk, step = self._current, self._returned - 1
+        if chunk is None or not 0 <= step < chunk.actions.shape[1]:
             return None
-        chunk, step = self._reported
         return chunk.poses()[:, step]
 
     def predict_poses(

@@ -124,3 +124,39 @@ def x_act_train_batch(policy, batch_size: int = 4, seed: int = 0) -> dict[str, t
     b["observation.object_pose"] = torch.rand(batch_size, w, cfg.pose_dim, generator=g) * 2 - 1
     b["observation.object_pose_is_pad"] = torch.zeros(batch_size, w, dtype=torch.bool)
     return b
+
+
+# --- rise / x_rise: a tiny RISE (2 sparse stages, d 32) ---------------------------------------
+
+
+def tiny_rise_settings() -> dict:
+    from lerobot_ximitator.policies.rise.configuration_rise import RISEActionHeadConfig
+
+    return dict(
+        encoder_widths=(8, 16),
+        dim_model=32,
+        n_heads=4,
+        n_encoder_layers=1,
+        dim_feedforward=64,
+        action_head=RISEActionHeadConfig(down_dims=(32, 64), diffusion_step_embed_dim=32, num_inference_steps=4),
+    )
+
+
+def make_rise(kind: str = "rise", pose_dim: int = 9, dataset_meta=None, **overrides):
+    """A tiny rise / x_rise on CPU (clouds in [0, 1]^3 metres give ~64 voxels, stride 8 tokens)."""
+    from lerobot_ximitator.policies.rise.configuration_rise import RISEConfig
+    from lerobot_ximitator.policies.rise.modeling_rise import RISEPolicy
+    from lerobot_ximitator.policies.x_rise.configuration_x_rise import XRISEConfig
+    from lerobot_ximitator.policies.x_rise.modeling_x_rise import XRISEPolicy
+
+    settings = dict(
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(DA,))},
+        device="cpu",
+        **tiny_rise_settings(),
+    )
+    if kind == "rise":
+        settings.update(overrides)
+        return RISEPolicy(RISEConfig(input_features=features(None), **settings), dataset_meta=dataset_meta)
+    settings["interaction"] = InteractionConfig(pose_head=small_head())
+    settings.update(overrides)
+    return XRISEPolicy(XRISEConfig(input_features=features(pose_dim), **settings), dataset_meta=dataset_meta)

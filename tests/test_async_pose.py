@@ -13,7 +13,7 @@ import threading
 
 import pytest
 import torch
-from common import env_obs, make_policy, make_x_act, small_head, x_act_env_obs
+from common import env_obs, make_policy, make_rise, make_x_act, small_head, x_act_env_obs
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 
@@ -28,7 +28,12 @@ def _x_act(async_pose_branch: bool = True):
     return make_x_act(interaction=inter).eval(), x_act_env_obs
 
 
-X_POLICIES = {"x_dp3": _x_dp3, "x_act": _x_act}
+def _x_rise(async_pose_branch: bool = True):
+    inter = InteractionConfig(pose_head=small_head(), async_pose_branch=async_pose_branch)
+    return make_rise("x_rise", interaction=inter).eval(), env_obs
+
+
+X_POLICIES = {"x_dp3": _x_dp3, "x_act": _x_act, "x_rise": _x_rise}
 
 
 def _episode(policy, obs_fn, steps: int, seed: int = 0):

@@ -11,14 +11,14 @@ So the test asserts, for several (K, N):
 * the condition of every chunk is exactly frames t-N .. t-1 (actions and poses);
 * ``has_past`` is the training rule (no conditional frame before the episode start).
 
-Add a policy type to ``X_POLICIES`` when it lands (x_rise); the test is the same.
+Every X- policy type is in ``X_POLICIES``; the test is the same for each.
 """
 
 from __future__ import annotations
 
 import pytest
 import torch
-from common import env_obs, make_policy, make_x_act, x_act_env_obs
+from common import env_obs, make_policy, make_rise, make_x_act, x_act_env_obs
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 
@@ -44,8 +44,18 @@ def _x_act(n_action_steps: int, n_cond_steps: int):
     )
 
 
+def _x_rise(n_action_steps: int, n_cond_steps: int):
+    from common import small_head
+
+    return make_rise(
+        "x_rise",
+        n_action_steps=n_action_steps,
+        interaction=InteractionConfig(n_cond_steps=n_cond_steps, pose_head=small_head()),
+    )
+
+
 # policy type -> (builder(K, N), env observation builder(batch, seed))
-X_POLICIES = {"x_dp3": (_x_dp3, env_obs), "x_act": (_x_act, x_act_env_obs)}
+X_POLICIES = {"x_dp3": (_x_dp3, env_obs), "x_act": (_x_act, x_act_env_obs), "x_rise": (_x_rise, env_obs)}
 K_N = [(8, 8), (3, 8), (12, 4), (15, 8)]
 
 

@@ -1,7 +1,7 @@
 """lerobot-ximitator: X-Imitator policies (bidirectional action-pose interaction) for LeRobot.
 
 Importing this package (LeRobot does it through the ``lerobot_policy_ximitator`` shim) registers
-the policy types ``dp3``, ``x_dp3`` and ``x_act`` and the env type ``x_metaworld``, and installs the per-feature
+the policy types ``dp3``, ``x_dp3``, ``x_act``, ``rise`` and ``x_rise`` and the env type ``x_metaworld``, and installs the per-feature
 data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 """
 
@@ -11,10 +11,12 @@ from lerobot_ximitator.data import windows as _windows
 # registers the x_metaworld env type; needs only lerobot (mujoco/metaworld load lazily)
 from lerobot_ximitator.envs import x_metaworld_config as _x_metaworld_config  # noqa: F401
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
+from lerobot_ximitator.policies.rise.configuration_rise import RISEConfig
 from lerobot_ximitator.policies.x_act.configuration_x_act import XACTConfig
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
+from lerobot_ximitator.policies.x_rise.configuration_x_rise import XRISEConfig
 
 _windows.install()
 
 __version__ = "0.1.0"
-__all__ = ["DP3Config", "XACTConfig", "XDP3Config", "__version__"]
+__all__ = ["DP3Config", "RISEConfig", "XACTConfig", "XDP3Config", "XRISEConfig", "__version__"]

@@ -101,12 +101,16 @@ class AddCond(nn.Module):
         self.fuse = AddFusion()
         self.pose_cond_dim = feature_dim
 
+    default_num_layers = 3
+    """phi's Linear layers when ``interaction.projector_num_layers`` is None (the paper's X-DP3: 3)."""
+
     @classmethod
     def from_config(
         cls, config: Any, action_dim: int, pose_dim: int, feature_dim: int, **_base: Any
     ) -> AddCond:
         """From an InteractionConfig; F_vis is a (B, feature_dim) vector."""
-        n, hidden, layers = config.n_cond_steps, config.projector_hidden_dim, config.projector_num_layers
+        n, hidden = config.n_cond_steps, config.projector_hidden_dim
+        layers = config.projector_num_layers or cls.default_num_layers
         return cls(n, action_dim, pose_dim, feature_dim, hidden, layers)
 
     def action(self, f_vis: Tensor, past_poses: Tensor, has_past: Tensor) -> Tensor:
@@ -314,16 +318,24 @@ class ReadoutCond(nn.Module):
         self, n_steps: int, action_dim: int, pose_dim: int, d_model: int, hidden_dim: int, num_layers: int
     ):
         super().__init__()
-        self.phi_a = MLPProjector(n_steps, pose_dim, d_model, hidden_dim, num_layers, nn.ReLU)  # past poses ->
-        self.phi_p = MLPProjector(n_steps, action_dim, d_model, hidden_dim, num_layers, nn.ReLU)  # past actions ->
+        self.phi_a = MLPProjector(
+            n_steps, pose_dim, d_model, hidden_dim, num_layers, nn.ReLU
+        )  # past poses ->
+        self.phi_p = MLPProjector(
+            n_steps, action_dim, d_model, hidden_dim, num_layers, nn.ReLU
+        )  # past actions ->
         self.pose_cond_dim = d_model
+
+    default_num_layers = 2
+    """phi's Linear layers when ``interaction.projector_num_layers`` is None (the authors' X-RISE: 2)."""
 
     @classmethod
     def from_config(
         cls, config: Any, action_dim: int, pose_dim: int, feature_dim: int, **_base: Any
     ) -> ReadoutCond:
         """From an InteractionConfig; feature_dim is the base transformer's d_model."""
-        n, hidden, layers = config.n_cond_steps, config.projector_hidden_dim, config.projector_num_layers
+        n, hidden = config.n_cond_steps, config.projector_hidden_dim
+        layers = config.projector_num_layers or cls.default_num_layers
         return cls(n, action_dim, pose_dim, feature_dim, hidden, layers)
 
     @staticmethod

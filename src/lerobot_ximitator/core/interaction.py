@@ -48,8 +48,8 @@ class InteractionConfig:
             the readout query of the base's transformer decoder (X-RISE). None = the policy type's
             own (each type supports the values its base can take).
         projector_hidden_dim: hidden width of the "add" / "readout" phi MLP.
-        projector_num_layers: number of Linear layers of that MLP (the paper's X-DP3 uses 3, the
-            authors' X-RISE 2).
+        projector_num_layers: number of Linear layers of that MLP; None = the fusion's own (add: 3,
+            as the paper's X-DP3; readout: 2, Linear-ReLU-Linear as the authors' X-RISE).
         condition_self_attention_layers: self-attention layers over the N condition tokens ("concat").
         condition_cross_attention_layers: cross-attention layers from the condition tokens to the
             visual tokens ("concat"). Width, heads and dropout are the base's.
@@ -69,7 +69,7 @@ class InteractionConfig:
     rotation_noise_std: float = 0.1
     fusion: str | None = None
     projector_hidden_dim: int = 256
-    projector_num_layers: int = 3
+    projector_num_layers: int | None = None
     condition_self_attention_layers: int = 1
     condition_cross_attention_layers: int = 1
     condition_dim_feedforward: int | None = None
@@ -88,9 +88,14 @@ class InteractionConfig:
                 raise ValueError(f"interaction.{name} must be >= 0, got {getattr(self, name)}")
         if self.fusion is not None and self.fusion not in CONDS:
             raise ValueError(f"interaction.fusion must be one of {sorted(CONDS)}, got {self.fusion!r}")
-        for name in ("projector_num_layers", "condition_cross_attention_layers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"interaction.{name} must be >= 1, got {getattr(self, name)}")
+        if self.projector_num_layers is not None and self.projector_num_layers < 1:
+            raise ValueError(
+                f"interaction.projector_num_layers must be >= 1 or None, got {self.projector_num_layers}"
+            )
+        if self.condition_cross_attention_layers < 1:
+            raise ValueError(
+                f"interaction.condition_cross_attention_layers must be >= 1, got {self.condition_cross_attention_layers}"
+            )
         if self.condition_dim_feedforward is not None and self.condition_dim_feedforward < 1:
             raise ValueError(
                 f"interaction.condition_dim_feedforward must be >= 1 or None, got {self.condition_dim_feedforward}"

@@ -215,3 +215,51 @@ class InteractionPolicyMixin:
             valid_actions=valid_actions,
             valid_poses=valid_poses,
         )
+
+
+class DiffusionInteractionMixin(InteractionPolicyMixin):
+    """An X- policy whose base samples its action chunk with a diffusion head from ``encode(obs)``.
+
+    For x_dp3 and x_rise (bases: :class:`~lerobot_ximitator.policies.point_cloud_diffusion.PointCloudDiffusionPolicy`),
+    which differ only in ``encode`` (F_vis: a vector for X-DP3, the readouts for X-RISE) and in the
+    interaction's Cond. The base supplies ``encode``, ``action_head`` (a
+    :class:`~lerobot_ximitator.core.diffusion_head.DiffusionChunkHead`) and ``_reduce``.
+    """
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Joint loss L = L_action + lambda * L_pose.
+
+        batch: the base's observations ((B, n_obs, ...) per key), ``action`` and
+        ``observation.object_pose`` over the window ``[t - N, t + 1 - n_obs + H)`` (B, W, D) and their
+        ``*_is_pad`` flags (B, W).
+        """
+        chunks = self.split_training_batch(batch, self.config.do_mask_loss_for_padding)
+        check_finite(batch, self.config.observation_keys)
+        f_vis = self.encode(batch)
+        cond_action, cond_pose = self.interaction.training_conditions(
+            f_vis, chunks.past_actions, chunks.past_poses, chunks.has_past
+        )
+        loss_action = self.action_head.loss(chunks.target_actions, cond_action, chunks.valid_actions)
+        loss_pose = self.interaction.pose_head.loss(chunks.target_poses, cond_pose, chunks.valid_poses)
+        loss = self.interaction.joint_loss(loss_action, loss_pose)
+        info = {"loss_action": loss_action.mean().item(), "loss_pose": loss_pose.mean().item()}
+        return self._reduce(loss, reduction), info
+
+    def generate_actions(
+        self,
+        obs: dict[str, Tensor],
+        past_actions: Tensor,
+        past_poses: Tensor,
+        has_past: Tensor,
+        noise: Tensor | None = None,
+    ) -> tuple[Tensor, Any]:
+        """Action chunk (B, H, Da), and F_vis for the pose branch.
+
+        The action head depends only on F_vis and the PAST poses, so the pose head is not on the
+        action's critical path: the core samples it from F_vis afterwards, in the background.
+        """
+        f_vis = self.encode(obs)
+        actions = self.action_head.sample(
+            self.interaction.action_condition(f_vis, past_poses, has_past), noise=noise
+        )
+        return actions, f_vis

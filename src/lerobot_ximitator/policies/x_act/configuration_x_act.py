@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from lerobot.configs.policies import PreTrainedConfig
@@ -11,6 +11,7 @@ from lerobot.policies.act.configuration_act import ACTConfig
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 from lerobot_ximitator.core.x_policy import InteractionConfigMixin
+from lerobot_ximitator.policies.presets import apply_preset
 
 CPU_PRESET: dict[str, Any] = {
     "dim_model": 256,
@@ -78,13 +79,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
                 "blends overlapping chunks, so there is no single executed chunk to condition the next one on. "
                 "Leave --policy.temporal_ensemble_coeff unset (x_act executes n_action_steps of each chunk)."
             )
-        if self.preset is not None:
-            if self.preset not in PRESETS:
-                raise ValueError(f"preset must be one of {sorted(PRESETS)} or None, got {self.preset!r}")
-            defaults = {f.name: f.default for f in fields(ACTConfig)}
-            for name, value in PRESETS[self.preset].items():
-                if getattr(self, name) == defaults[name]:
-                    setattr(self, name, value)
+        apply_preset(self, PRESETS, self.preset)
         if not isinstance(self.n_action_steps, int) or not 1 <= self.n_action_steps <= self.chunk_size:
             raise ValueError(
                 f"n_action_steps (K) must be an integer in [1, chunk_size={self.chunk_size}], got "

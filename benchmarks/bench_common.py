@@ -10,6 +10,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import lerobot
@@ -66,6 +67,34 @@ def interleaved_times(fns: dict[str, Callable[[], object]], repeats: int) -> dic
             fns[name]()
             times[name].append(time.perf_counter() - t0)
     return times
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Median and min seconds of repeated calls."""
+
+    median: float
+    min: float
+
+    def __mul__(self, k: float) -> Timing:
+        return Timing(self.median * k, self.min * k)
+
+
+def interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> dict[str, Timing]:
+    """Median and min seconds per call of each fn, calls interleaved A B, B A, A B, ...
+
+    The order flips every repeat so neither policy always runs first after the other.
+    """
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times = interleaved_times(fns, repeats)
+    return {name: Timing(statistics.median(ts), min(ts)) for name, ts in times.items()}
+
+
+def count(module: torch.nn.Module) -> int:
+    """Number of parameters."""
+    return sum(p.numel() for p in module.parameters())
 
 
 def loader_pass(

@@ -53,6 +53,7 @@ import lerobot.datasets.factory as lerobot_factory  # noqa: E402
 from bench_common import (  # noqa: E402
     RatioTable,
     command,
+    count,
     episode_loop,
     interleaved_times,
     loadavg,
@@ -233,10 +234,6 @@ def timed(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> di
         for fn in fns.values():
             fn()
     return {n: (statistics.median(ts), min(ts)) for n, ts in interleaved_times(fns, repeats).items()}
-
-
-def count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 def main() -> None:

@@ -39,7 +39,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import datasets
@@ -51,9 +50,11 @@ sys.path.insert(0, str(REPO / "tests"))  # tiny_dataset.make_tiny_dataset
 import lerobot.datasets.factory as lerobot_factory  # noqa: E402
 from bench_common import (  # noqa: E402
     RatioTable,
+    Timing,
     command,
+    count,
     episode_loop,
-    interleaved_times,
+    interleaved,
     loadavg,
     loader_pass,
     machine,
@@ -196,27 +197,6 @@ def xdp3_pose_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Te
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Timing:
-    median: float
-    min: float
-
-    def __mul__(self, k: float) -> Timing:
-        return Timing(self.median * k, self.min * k)
-
-
-def interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int) -> dict[str, Timing]:
-    """Median and min seconds per call of each fn, calls interleaved A B, B A, A B, ...
-
-    The order flips every repeat so neither policy always runs first after the other.
-    """
-    for _ in range(warmup):
-        for fn in fns.values():
-            fn()
-    times = interleaved_times(fns, repeats)
-    return {name: Timing(statistics.median(ts), min(ts)) for name, ts in times.items()}
-
-
 def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repeats: int) -> tuple[dict, dict]:
     meta = LeRobotDataset("local/tiny", root=root).meta
     deltas = {name: lerobot_factory.resolve_delta_timestamps(cfg, meta) for name, cfg in cfgs.items()}
@@ -247,10 +227,6 @@ def data_loading(root: Path, cfgs: dict[str, DP3Config], num_batches: int, repea
 # --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
-
-
-def count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 def main() -> None:

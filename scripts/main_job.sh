@@ -5,10 +5,11 @@
 #   3. train x_dp3 (lerobot-train --policy.type=x_dp3),
 #   4. evaluate it (lerobot-eval --env.type=x_metaworld), with eval videos,
 #   5. pose diagnostics: per-step pose error curves vs the simulator's ground truth.
-# Knobs (environment variables): POLICY (x_dp3, dp3, x_act or LeRobot's act), TASK, EPISODES, STEPS, BATCH,
+# Knobs (environment variables): POLICY (x_dp3, dp3, x_rise, rise, x_act or LeRobot's act), TASK, EPISODES, STEPS, BATCH,
 # EVAL_EPISODES, OUT, OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or
 # dp3_exact; see docs/metaworld.md). The defaults are sized for 2 CPU cores (see README, "Main job", for the
 # time and result); the measured results use OBS_PRESET=default.
+# x_rise / rise train at the CPU preset (--policy.preset=cpu: half-width sparse encoder, d 256, UNet (128, 256)).
 # x_act / act record CAMERAS (video) at IMAGE x IMAGE pixels and train at ACT_ARGS: the CPU-sized ACT, the
 # paper's chunking (H 48, K 8), lr 1e-4, and no ImageNet download (pretrained_backbone_weights=null).
 set -euo pipefail
@@ -33,11 +34,14 @@ case "$POLICY" in
     # DP3 uses no camera image: record without one (faster to record and to load); eval still renders videos.
     OBS_ARGS=(--obs.preset="$OBS_PRESET"); IMAGE_MODE=none
     POLICY_ARGS=(--policy.scheduler_warmup_steps=200) ;;
+  x_rise|rise)
+    OBS_ARGS=(--obs.preset="$OBS_PRESET"); IMAGE_MODE=none
+    POLICY_ARGS=(--policy.preset=cpu --policy.scheduler_warmup_steps=200) ;;
   x_act|act)
     OBS_ARGS=(--obs.preset="$OBS_PRESET" --obs.cameras="$CAMERAS" --obs.image_height="$IMAGE" --obs.image_width="$IMAGE")
     IMAGE_MODE=video
     POLICY_ARGS=("${ACT_ARGS[@]}") ;;
-  *) echo "POLICY must be x_dp3, dp3, x_act or act, got '$POLICY'" >&2; exit 2 ;;
+  *) echo "POLICY must be x_dp3, dp3, x_rise, rise, x_act or act, got '$POLICY'" >&2; exit 2 ;;
 esac
 ENV_OBS_ARGS=("${OBS_ARGS[@]/--obs./--env.obs.}")
 

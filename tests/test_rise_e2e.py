@@ -1,0 +1,89 @@
+"""rise and x_rise end to end through the stock command lines: record -> lerobot-train --policy.type=rise
+(xyz + rgb clouds, as RISE) / x_rise (xyz, as X-RISE) -> lerobot-eval --env.type=x_metaworld at batch 2
+-> lerobot-ximitator-pose-eval for x_rise, plus the clear error for an env without the cloud's colours."""
+
+import json
+from pathlib import Path
+
+import pytest
+from test_eval_e2e import BIN, run
+from test_train_e2e import LEROBOT_TRAIN
+
+OBS = {"xyz": ["--obs.num_points=64"], "rgb": ["--obs.num_points=64", "--obs.use_rgb=true"]}
+# A tiny RISE (2 sparse stages, d 32); clouds of 64 points give about 30 stride-8 tokens.
+TINY_RISE = [
+    "--policy.encoder_widths=[8,16]",
+    "--policy.dim_model=32",
+    "--policy.n_heads=4",
+    "--policy.n_encoder_layers=1",
+    "--policy.dim_feedforward=64",
+    "--policy.action_head.down_dims=[32,64]",
+    "--policy.action_head.diffusion_step_embed_dim=32",
+    "--policy.action_head.num_inference_steps=2",
+]
+POLICIES = {"rise": ("rgb", ["--policy.use_point_color=true"]), "x_rise": ("xyz", ["--policy.interaction.n_cond_steps=4"])}
+
+
+def env_args(colour: str) -> list[str]:
+    return ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=20"] + [
+        a.replace("--obs.", "--env.obs.") for a in OBS[colour]
+    ]
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> dict[str, Path]:
+    tmp = tmp_path_factory.mktemp("rise")
+    out = {}
+    for policy_type, (colour, extra) in POLICIES.items():
+        data = tmp / f"reach_{colour}"
+        run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
+             f"--dataset.repo_id=local/reach_{colour}", f"--dataset.root={data}", "--dataset.image_mode=none",
+             "--progress=false", *OBS[colour]])  # fmt: skip
+        train = tmp / f"train_{policy_type}"
+        proc = run([str(LEROBOT_TRAIN), f"--policy.type={policy_type}", f"--dataset.repo_id=local/reach_{colour}",
+                    f"--dataset.root={data}", f"--output_dir={train}", "--steps=2", "--batch_size=2", "--save_freq=2",
+                    "--log_freq=1", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
+                    "--wandb.enable=false", *TINY_RISE, *extra])  # fmt: skip
+        logs = proc.stdout + proc.stderr
+        assert "loss_action" in logs and (("loss_pose" in logs) == (policy_type == "x_rise"))
+        ckpt = train / "checkpoints" / "last" / "pretrained_model"
+        config = json.loads((ckpt / "config.json").read_text())
+        assert config["type"] == policy_type and config["dim_model"] == 32
+        assert config["input_features"]["observation.point_cloud"]["shape"] == [64, 6 if colour == "rgb" else 3]
+        out[policy_type] = ckpt
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy_type", sorted(POLICIES))
+def test_lerobot_eval_x_metaworld(checkpoints, policy_type, tmp_path):
+    out = tmp_path / "eval"
+    colour = POLICIES[policy_type][0]
+    run([str(BIN / "lerobot-eval"), f"--policy.path={checkpoints[policy_type]}", "--policy.device=cpu",
+         *env_args(colour), "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=1000", f"--output_dir={out}"])  # fmt: skip
+    info = json.loads((out / "eval_info.json").read_text())
+    metrics = info["per_task"][0]["metrics"]
+    assert info["overall"]["n_episodes"] == 2 and len(metrics["successes"]) == 2
+    assert metrics["sum_rewards"][0] != metrics["sum_rewards"][1]  # two real episodes
+
+
+@pytest.mark.slow
+def test_pose_eval_x_rise(checkpoints, tmp_path):
+    pose = tmp_path / "pose"
+    run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoints['x_rise']}", "--policy.device=cpu",
+         *env_args("xyz"), "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=5", f"--output_dir={pose}"])  # fmt: skip
+    result = json.loads((pose / "pose_errors.json").read_text())
+    assert [ep["seed"] for ep in result["episodes"]] == [5, 6]
+    assert all(ep["steps"] == len(ep["trans_cm"]) > 1 for ep in result["episodes"])
+
+
+@pytest.mark.slow
+def test_eval_of_a_colour_checkpoint_without_colours_is_a_clear_error(checkpoints, tmp_path):
+    proc = run(
+        [str(BIN / "lerobot-eval"), f"--policy.path={checkpoints['rise']}", "--policy.device=cpu", *env_args("xyz"),
+         "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1",
+         "--policy.check_observation_settings=false", f"--output_dir={tmp_path / 'eval'}"],
+        ok=False,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    assert "trained on (64, 6)" in proc.stderr + proc.stdout

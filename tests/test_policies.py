@@ -28,16 +28,17 @@ def test_padded_conditions_make_no_past_samples_in_training():
     seen = {}
     orig = policy.interaction.conditions
 
-    def spy(f_vis, pa, pp, has_past):
+    def spy(f_vis, pa, pp, has_past, pose_has_past=None):
         seen["has_past"] = has_past.clone()
-        return orig(f_vis, pa, pp, has_past)
+        seen["pose_has_past"] = pose_has_past.clone()
+        return orig(f_vis, pa, pp, has_past, pose_has_past=pose_has_past)
 
     policy.interaction.conditions = spy
     batch = train_batch(policy)
     batch["action_is_pad"][1, 0] = True
     batch["observation.object_pose_is_pad"][2, 3] = True
     policy.forward(batch)
-    assert seen["has_past"].tolist() == [True, False, False, True]
+    assert seen["has_past"].tolist() == seen["pose_has_past"].tolist() == [True, False, False, True]
 
 
 @pytest.mark.parametrize("kind", ["dp3", "x_dp3"])

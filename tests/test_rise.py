@@ -56,7 +56,9 @@ def test_cpu_preset_fills_only_the_fields_left_at_their_defaults():
     assert tuple(cfg.encoder_widths) == (32, 64, 128, 256)
     assert tuple(cfg.action_head.down_dims) == (128, 256)
     assert cfg.action_head.prediction_type == "epsilon" and cfg.action_head.num_inference_steps == 20
-    again = RISEConfig(**{f: getattr(cfg, f) for f in ("preset", "dim_model", "encoder_widths", "action_head")})
+    again = RISEConfig(
+        **{f: getattr(cfg, f) for f in ("preset", "dim_model", "encoder_widths", "action_head")}
+    )
     assert again.dim_model == 384 and tuple(again.action_head.down_dims) == (128, 256)  # reloads as saved
 
 

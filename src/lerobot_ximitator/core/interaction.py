@@ -25,6 +25,25 @@ from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadCo
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.pose import POSE_DIM, num_objects
 
+MODES: dict[str, tuple[bool, bool]] = {
+    "bidirectional": (True, True),
+    "past_pose_to_action": (True, False),
+    "past_action_to_pose": (False, True),
+    "sep_aux": (False, False),
+    "hybrid": (
+        True,
+        True,
+    ),  # in training with probability hybrid_prob per batch, else sep_aux; inference: sep_aux
+}
+"""``interaction.mode`` -> (the action branch reads the past poses, the pose branch reads the past actions).
+
+A branch that does not read its past is conditioned on F_vis alone (what a row without a past gets).
+The paper's ablations (section 4.3): ``sep_aux`` (shared encoder, two heads on F_vis, no
+interaction) and ``hybrid``; the two one-way across-step variants are not in the paper.
+"""
+
+NOT_BUILT_MODES = ("uni_aux", "mba_cascade")
+
 
 @dataclass
 class InteractionConfig:
@@ -56,6 +75,13 @@ class InteractionConfig:
         condition_dim_feedforward: feed-forward width of those layers ("concat"); None = the base's
             d_model. (ACT's FFN width would make X-ACT 1.30x ACT's parameters at the CPU preset;
             d_model keeps it at 1.19x: benchmarks/results/x_act_vs_act.txt.)
+        mode: which past conditions which branch (see :data:`MODES`): "bidirectional" (the method),
+            "past_pose_to_action" / "past_action_to_pose" (one way only), "sep_aux" (neither: both
+            heads on F_vis, the pose head an auxiliary task), "hybrid" (each training batch, with
+            probability ``hybrid_prob``, as bidirectional, otherwise as sep_aux; inference as sep_aux,
+            the paper's "only keeps the action branch"). The pose head runs at inference in every mode
+            (``current_pose``), on F_vis alone where its branch reads no past.
+        hybrid_prob: "hybrid" only: probability that a training batch uses the conditions.
         async_pose_branch: at inference, return a chunk's actions as soon as the action head is done
             and sample its pose chunk on a background thread while the environment steps (the pose
             chunk is needed only by the next chunk, K steps later). Results are bit-identical
@@ -73,6 +99,8 @@ class InteractionConfig:
     condition_self_attention_layers: int = 1
     condition_cross_attention_layers: int = 1
     condition_dim_feedforward: int | None = None
+    mode: str = "bidirectional"
+    hybrid_prob: float = 0.5
     async_pose_branch: bool = True
     pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
 
@@ -81,6 +109,14 @@ class InteractionConfig:
             raise ValueError(
                 f"interaction.n_cond_steps (N) must be an integer >= 1, got {self.n_cond_steps!r}"
             )
+        if self.mode in NOT_BUILT_MODES:
+            raise ValueError(
+                f"interaction.mode={self.mode!r} is not built yet (issue 9); available: {sorted(MODES)}"
+            )
+        if self.mode not in MODES:
+            raise ValueError(f"interaction.mode must be one of {sorted(MODES)}, got {self.mode!r}")
+        if not 0.0 <= self.hybrid_prob <= 1.0:
+            raise ValueError(f"interaction.hybrid_prob must be in [0, 1], got {self.hybrid_prob}")
         if self.pose_loss_weight < 0:
             raise ValueError(f"interaction.pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
         for name in ("action_noise_std", "translation_noise_std", "rotation_noise_std"):
@@ -317,12 +353,35 @@ class PoseActionInteraction(nn.Module):
         return self.cond.pose(context, past_actions, has_past)
 
     def conditions(
-        self, context: Any, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+        self,
+        context: Any,
+        past_actions: Tensor,
+        past_poses: Tensor,
+        has_past: Tensor,
+        *,
+        pose_has_past: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Both branches' conditions: (action branch, pose branch (B, pose_cond_dim))."""
+        """Both branches' conditions: (action branch, pose branch (B, pose_cond_dim)).
+
+        ``has_past`` (B,) is the action branch's flags, ``pose_has_past`` the pose branch's (default:
+        the same), as :meth:`gate` gives them.
+        """
+        pose_has_past = has_past if pose_has_past is None else pose_has_past
         return self.action_condition(context, past_poses, has_past), self.pose_condition(
-            context, past_actions, has_past
+            context, past_actions, pose_has_past
         )
+
+    def gate(self, has_past: Tensor, training: bool) -> tuple[Tensor, Tensor]:
+        """(B,) has_past -> the flags each branch's Cond gets under ``interaction.mode``: (action, pose).
+
+        A branch whose mode reads no past sees no past (F_vis alone). "hybrid" draws one coin per
+        training batch (the global RNG): with probability ``hybrid_prob`` both branches read their
+        past, otherwise neither; at inference neither (call once per batch / chunk).
+        """
+        reads_poses, reads_actions = MODES[self.config.mode]
+        if self.config.mode == "hybrid":
+            reads_poses = reads_actions = training and bool(torch.rand(()) < self.config.hybrid_prob)
+        return has_past & reads_poses, has_past & reads_actions
 
     def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past)."""
@@ -341,11 +400,17 @@ class PoseActionInteraction(nn.Module):
         return noisy_actions, noisy_poses
 
     def training_conditions(
-        self, context: Any, past_actions: Tensor, past_poses: Tensor, has_past: Tensor
+        self,
+        context: Any,
+        past_actions: Tensor,
+        past_poses: Tensor,
+        has_past: Tensor,
+        *,
+        pose_has_past: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """:meth:`conditions` on noise-augmented ground-truth past chunks."""
         past_actions, past_poses = self.augment(past_actions, past_poses)
-        return self.conditions(context, past_actions, past_poses, has_past)
+        return self.conditions(context, past_actions, past_poses, has_past, pose_has_past=pose_has_past)
 
     def joint_loss(self, loss_action: Tensor, loss_pose: Tensor) -> Tensor:
         """L = L_action + lambda * L_pose, per sample (B,)."""

@@ -117,6 +117,8 @@ class TrainingChunks:
     past_actions (B, N, Da), past_poses (B, N, 9n): ground-truth conditions (frames t-N .. t-1).
     target_actions (B, H, Da), target_poses (B, H, 9n): targets (frames t+target_start ..).
     has_past (B,): False where a conditional frame lies before the episode start ("no past").
+    action_has_past, pose_has_past (B,): has_past as each branch's Cond gets it under
+        ``interaction.mode`` (:meth:`PoseActionInteraction.gate`; both = has_past when bidirectional).
     valid_actions, valid_poses (B, H) or None: False for padded targets (None when not masking).
     """
 
@@ -125,6 +127,8 @@ class TrainingChunks:
     target_actions: Tensor
     target_poses: Tensor
     has_past: Tensor
+    action_has_past: Tensor
+    pose_has_past: Tensor
     valid_actions: Tensor | None
     valid_poses: Tensor | None
 
@@ -183,9 +187,10 @@ class InteractionPolicyMixin:
         """
         reference = next(v for v in obs.values() if isinstance(v, Tensor))
         past_actions, past_poses, has_past = self.interaction.past(reference)  # settles the last chunk
-        actions, context = self.generate_actions(obs, past_actions, past_poses, has_past, noise=noise)
+        action_has_past, pose_has_past = self.interaction.gate(has_past, training=False)
+        actions, context = self.generate_actions(obs, past_actions, past_poses, action_has_past, noise=noise)
         actions = self.executed(actions)
-        self.interaction.start_chunk(actions, context, past_actions, has_past, executed=self.executed)
+        self.interaction.start_chunk(actions, context, past_actions, pose_has_past, executed=self.executed)
         return actions
 
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -206,12 +211,16 @@ class InteractionPolicyMixin:
         if mask_padding:
             valid_actions = ~window.split_flags(action_pad)[1]
             valid_poses = ~window.split_flags(pose_pad)[1]
+        has_past = window.has_past(action_pad) & window.has_past(pose_pad)
+        action_has_past, pose_has_past = self.interaction.gate(has_past, training=True)
         return TrainingChunks(
             past_actions=past_actions,
             past_poses=past_poses,
             target_actions=target_actions,
             target_poses=target_poses,
-            has_past=window.has_past(action_pad) & window.has_past(pose_pad),
+            has_past=has_past,
+            action_has_past=action_has_past,
+            pose_has_past=pose_has_past,
             valid_actions=valid_actions,
             valid_poses=valid_poses,
         )
@@ -237,7 +246,11 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
         check_finite(batch, self.config.observation_keys)
         f_vis = self.encode(batch)
         cond_action, cond_pose = self.interaction.training_conditions(
-            f_vis, chunks.past_actions, chunks.past_poses, chunks.has_past
+            f_vis,
+            chunks.past_actions,
+            chunks.past_poses,
+            chunks.action_has_past,
+            pose_has_past=chunks.pose_has_past,
         )
         loss_action = self.action_head.loss(chunks.target_actions, cond_action, chunks.valid_actions)
         loss_pose = self.interaction.pose_head.loss(chunks.target_poses, cond_pose, chunks.valid_poses)

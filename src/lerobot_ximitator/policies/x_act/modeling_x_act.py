@@ -212,14 +212,14 @@ class XACTPolicy(InteractionPolicyMixin, ACTPolicy):
         check_finite(batch, self._input_keys())
         vis = self.model.visual_tokens(self._images(batch))
         cond_action, cond_pose = self.interaction.training_conditions(
-            vis, chunks.past_actions, chunks.past_poses, chunks.has_past
+            vis, chunks.past_actions, chunks.past_poses, chunks.action_has_past, pose_has_past=chunks.pose_has_past
         )
         actions_hat, (mu, log_sigma_x2) = self.model.predict_actions(
             batch.get(OBS_STATE),
             batch.get(OBS_ENV_STATE),
             vis,
             cond_action,
-            chunks.has_past,
+            chunks.action_has_past,
             actions=chunks.target_actions,
             action_is_pad=~chunks.valid_actions,
         )

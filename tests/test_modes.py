@@ -1,0 +1,146 @@
+"""``interaction.mode``: the paper's ablations as settings of every X- policy (issue 9, first part).
+
+Pinned for x_dp3, x_act and x_rise: in training, which branch's Cond sees the past (the hybrid coin
+included); at inference, which output depends on the history (a chunk with a full history against
+the same chunk after reset, same weights and seeds); and, through the real lerobot-train, that every
+mode trains and acts.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import pytest
+import torch
+from common import (
+    env_obs,
+    make_policy,
+    make_rise,
+    make_x_act,
+    small_head,
+    train_batch,
+    x_act_env_obs,
+    x_act_train_batch,
+)
+from test_train_e2e import tiny_train_args
+from tiny_dataset import make_tiny_dataset
+
+from lerobot_ximitator.core.interaction import MODES, InteractionConfig
+
+# mode -> (actions depend on the history, poses depend on the history) at inference
+DEPENDS = {
+    "bidirectional": (True, True),
+    "past_pose_to_action": (True, False),
+    "past_action_to_pose": (False, True),
+    "sep_aux": (False, False),
+    "hybrid": (False, False),
+}
+
+
+def build(policy_type: str, mode: str, **inter):
+    if policy_type == "x_dp3":
+        policy = make_policy("x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter))
+        return policy, lambda b: {k: v[:, None].repeat(1, 2, *[1] * (v.dim() - 1)) for k, v in env_obs(b).items()}
+    if policy_type == "x_act":
+        cfg = InteractionConfig(fusion="concat", n_cond_steps=4, mode=mode, pose_head=small_head(), **inter)
+        return make_x_act(interaction=cfg), x_act_env_obs
+    policy = make_rise("x_rise", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter))
+    return policy, lambda b: {k: v[:, None] for k, v in env_obs(b).items() if k == "observation.point_cloud"}
+
+
+def batch_for(policy):
+    return x_act_train_batch(policy) if policy.name == "x_act" else train_batch(policy)
+
+
+def test_the_mode_table_covers_every_mode():
+    assert set(DEPENDS) == set(MODES)
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_training_gates_each_branch_by_the_mode(policy_type, mode):
+    policy, _ = build(policy_type, mode)
+    batch = batch_for(policy)
+    batch["action_is_pad"][0, 0] = True  # row 0 has no past whatever the mode
+    torch.manual_seed(0)
+    seen = set()
+    for _ in range(12):
+        chunks = policy.split_training_batch(batch, mask_padding=True)
+        assert chunks.has_past.tolist() == [False, True, True, True]
+        a, p = chunks.action_has_past, chunks.pose_has_past
+        assert not a[0] and not p[0]
+        seen.add((bool(a[1:].all()), bool(p[1:].all())))
+        assert a[1:].all() == a[1:].any() and p[1:].all() == p[1:].any()  # one decision per batch
+    if mode == "hybrid":  # a coin per batch: conditioned batches and sep_aux batches
+        assert seen == {(True, True), (False, False)}
+    else:
+        assert seen == {MODES[mode]}
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and "loss_pose" in info
+
+
+@pytest.mark.parametrize("prob", [0.0, 1.0])
+def test_hybrid_prob_zero_and_one_are_sep_aux_and_bidirectional_in_training(prob):
+    policy, _ = build("x_dp3", "hybrid", hybrid_prob=prob)
+    batch = train_batch(policy)
+    for _ in range(5):
+        chunks = policy.split_training_batch(batch, mask_padding=False)
+        assert chunks.action_has_past.all() == chunks.pose_has_past.all() == (prob == 1.0)
+
+
+def _chunk(policy, obs, history: bool):
+    """Actions and poses of one chunk, with a full history of fixed values or after reset()."""
+    policy.eval().reset()
+    inter = policy.interaction
+    if history:
+        g = torch.Generator().manual_seed(1)
+        n, batch = inter.config.n_cond_steps, 2
+        inter.history.append(torch.rand(batch, n, inter.action_dim, generator=g) * 2 - 1,
+                             torch.rand(batch, n, inter.pose_dim, generator=g) * 2 - 1)  # fmt: skip
+    torch.manual_seed(0)
+    actions = policy.predict_action_chunk(obs)
+    poses = inter.history.poses[:, -actions.shape[1] :].clone()  # the chunk just predicted
+    return actions, poses
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_at_inference_only_the_branches_the_mode_conditions_read_the_history(policy_type, mode):
+    policy, obs_fn = build(policy_type, mode)
+    obs = obs_fn(2)
+    with_actions, with_poses = _chunk(policy, obs, history=True)
+    without_actions, without_poses = _chunk(policy, obs, history=False)
+    actions_depend, poses_depend = DEPENDS[mode]
+    assert torch.equal(with_actions, without_actions) != actions_depend, "actions"
+    assert torch.equal(with_poses, without_poses) != poses_depend, "poses"
+
+
+@pytest.mark.parametrize("mode", ["uni_aux", "mba_cascade", "nonsense"])
+def test_modes_not_built_or_unknown_are_config_errors(mode):
+    with pytest.raises(ValueError, match="interaction.mode"):
+        InteractionConfig(mode=mode).validate(16)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", sorted(set(MODES) - {"bidirectional"}))  # bidirectional: test_train_e2e.py
+def test_every_mode_trains_with_lerobot_train_then_acts(mode, tmp_path):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
+
+    root = tmp_path / "ds"
+    make_tiny_dataset(root, num_episodes=2, episode_length=20)
+    out = tmp_path / "train"
+    args = tiny_train_args(root, out, "x_dp3", steps=3) + [f"--policy.interaction.mode={mode}",
+                                                         "--policy.interaction.n_cond_steps=4"]  # fmt: skip
+    proc = subprocess.run(args, env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    policy = XDP3Policy.from_pretrained(ckpt)
+    assert policy.config.interaction.mode == mode
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    for _ in range(6):  # past the first chunk (K = 8 > N = 4): the second one has a history
+        action = post(policy.select_action(pre(dict(env_obs(1)))))
+        assert action.shape == (1, 4) and torch.isfinite(action).all()
+    assert policy.current_pose.shape == (1, 9)

@@ -35,7 +35,10 @@ DEPENDS = {
     "past_action_to_pose": (False, True),
     "sep_aux": (False, False),
     "hybrid": (False, False),
+    "uni_aux": (False, False),
+    "mba_cascade": (False, False),
 }
+DIFFUSION_ONLY = {"uni_aux", "mba_cascade"}  # x_act (ACT's L1 head) refuses them
 
 
 def build(policy_type: str, mode: str, **inter):
@@ -57,8 +60,11 @@ def test_the_mode_table_covers_every_mode():
     assert set(DEPENDS) == set(MODES)
 
 
-@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
-@pytest.mark.parametrize("mode", sorted(MODES))
+def cases():
+    return [(p, m) for p in ("x_dp3", "x_act", "x_rise") for m in sorted(MODES) if p != "x_act" or m not in DIFFUSION_ONLY]
+
+
+@pytest.mark.parametrize(("policy_type", "mode"), cases())
 def test_training_gates_each_branch_by_the_mode(policy_type, mode):
     policy, _ = build(policy_type, mode)
     batch = batch_for(policy)
@@ -104,8 +110,7 @@ def _chunk(policy, obs, history: bool):
     return actions, poses
 
 
-@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
-@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize(("policy_type", "mode"), cases())
 def test_at_inference_only_the_branches_the_mode_conditions_read_the_history(policy_type, mode):
     policy, obs_fn = build(policy_type, mode)
     obs = obs_fn(2)
@@ -116,10 +121,50 @@ def test_at_inference_only_the_branches_the_mode_conditions_read_the_history(pol
     assert torch.equal(with_poses, without_poses) != poses_depend, "poses"
 
 
-@pytest.mark.parametrize("mode", ["uni_aux", "mba_cascade", "nonsense"])
-def test_modes_not_built_or_unknown_are_config_errors(mode):
-    with pytest.raises(ValueError, match="interaction.mode"):
-        InteractionConfig(mode=mode).validate(16)
+def test_an_unknown_mode_is_a_config_error():
+    with pytest.raises(ValueError, match="interaction.mode must be one of"):
+        InteractionConfig(mode="nonsense").validate(16)
+
+
+@pytest.mark.parametrize("mode", sorted(DIFFUSION_ONLY))
+def test_x_act_refuses_the_modes_that_need_a_diffusion_action_head(mode):
+    with pytest.raises(ValueError, match=f"x_act does not support interaction.mode='{mode}'"):
+        build("x_act", mode)
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_rise"])
+def test_uni_aux_is_one_head_over_actions_and_poses(policy_type):
+    policy, obs_fn = build(policy_type, "uni_aux")
+    inter = policy.interaction
+    assert inter.pose_head is None and inter.cond is None  # no second head, no phi
+    assert policy.action_head.dim == inter.action_dim + inter.pose_dim
+    loss, info = policy.forward(batch_for(policy))
+    d_a, d_p = inter.action_dim, inter.pose_dim
+    assert loss.item() == pytest.approx((d_a * info["loss_action"] + d_p * info["loss_pose"]) / (d_a + d_p), rel=1e-5)
+    policy.eval()
+    torch.manual_seed(0)
+    actions = policy.predict_action_chunk(obs_fn(2))
+    torch.manual_seed(0)
+    joint = policy.executed(policy.action_head.sample(policy.base_condition(policy.encode(obs_fn(2)))))
+    assert torch.equal(actions, joint[..., :d_a])
+    assert torch.equal(inter.history.poses[:, -actions.shape[1] :], joint[..., d_a:])  # the poses of the same sample
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_rise"])
+def test_mba_cascade_conditions_the_actions_on_the_pose_heads_own_sample(policy_type):
+    policy, obs_fn = build(policy_type, "mba_cascade")
+    inter = policy.interaction
+    fed = []
+    real = inter.cascade.forward
+    inter.cascade.forward = lambda base, poses: fed.append(poses.clone()) or real(base, poses)
+    batch = batch_for(policy)
+    policy.forward(batch)  # training: the sample, not the ground truth
+    window = policy.config.window
+    truth = window.split(batch["observation.object_pose"])[1]
+    assert fed[0].shape == truth.shape and not torch.allclose(fed[0], truth)
+    policy.eval()
+    policy.predict_action_chunk(obs_fn(2))  # inference: the same step's poses are the ones recorded
+    assert torch.equal(inter.history.poses, policy.executed(fed[1])[:, -inter.config.n_cond_steps :])
 
 
 @pytest.mark.slow

@@ -353,6 +353,30 @@ class ReadoutCond(nn.Module):
         return self._readout(context, self.phi_p(past_actions), has_past)
 
 
+# --------------------------------------------------------------------------------------------
+# cascade (the MBA ablation: pose -> action within one step)
+# --------------------------------------------------------------------------------------------
+
+
+class CascadeCond(nn.Module):
+    """MBA's one-way, within-step condition: the action head's condition from the base condition and
+    the pose chunk the pose head predicted in the same step (``interaction.mode=mba_cascade``).
+
+    ``Linear(C + H * pose_dim -> hidden) - ReLU - Linear(hidden -> C)`` on the concatenation (MBA's
+    ``fob``, with hidden = C). (B, C) base condition, (B, H, pose_dim) poses -> (B, C).
+    """
+
+    def __init__(self, cond_dim: int, horizon: int, pose_dim: int, hidden_dim: int | None = None):
+        super().__init__()
+        hidden = hidden_dim or cond_dim
+        self.net = nn.Sequential(
+            nn.Linear(cond_dim + horizon * pose_dim, hidden), nn.ReLU(), nn.Linear(hidden, cond_dim)
+        )
+
+    def forward(self, base: Tensor, poses: Tensor) -> Tensor:
+        return self.net(torch.cat([base, poses.flatten(start_dim=1)], dim=-1))
+
+
 CONDS: dict[str, type[AddCond] | type[ConcatCond] | type[ReadoutCond]] = {
     "add": AddCond,
     "concat": ConcatCond,

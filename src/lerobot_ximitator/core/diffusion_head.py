@@ -156,15 +156,16 @@ class DiffusionChunkHead(nn.Module):
         )
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
-    def loss(self, target: Tensor, cond: Tensor, valid: Tensor | None = None) -> Tensor:
+    def loss(self, target: Tensor, cond: Tensor, valid: Tensor | None = None, per_dim: bool = False) -> Tensor:
         """Denoising MSE.
 
         Args:
             target: (B, T, dim) clean chunks.
             cond: (B, cond_dim).
             valid: optional (B, T) bool, False for steps to leave out of the loss (padding).
+            per_dim: return the loss of each dimension (B, dim) instead of their mean.
         Returns:
-            (B,) per-sample loss (mean over valid steps and dims).
+            (B,) per-sample loss (mean over valid steps and dims), or (B, dim) with ``per_dim``.
         """
         noise = torch.randn_like(target)
         t = torch.randint(
@@ -174,6 +175,11 @@ class DiffusionChunkHead(nn.Module):
         pred = self.unet(noisy, t, global_cond=cond)
         goal = target if self.config.prediction_type == "sample" else noise
         err = F.mse_loss(pred, goal, reduction="none")  # (B, T, dim)
+        if per_dim:
+            if valid is None:
+                return err.mean(dim=1)
+            mask = valid.unsqueeze(-1).to(err.dtype)
+            return (err * mask).sum(dim=1) / mask.sum(dim=1).clamp_min(1)
         if valid is None:
             return err.mean(dim=(1, 2))
         mask = valid.unsqueeze(-1).to(err.dtype)

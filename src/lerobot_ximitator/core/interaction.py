@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_ximitator.core.background import PendingChunk, PoseJob, pose_generator
-from lerobot_ximitator.core.conditions import CONDS
+from lerobot_ximitator.core.conditions import CONDS, CascadeCond
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.pose import POSE_DIM, num_objects
@@ -30,19 +30,31 @@ MODES: dict[str, tuple[bool, bool]] = {
     "past_pose_to_action": (True, False),
     "past_action_to_pose": (False, True),
     "sep_aux": (False, False),
-    "hybrid": (
-        True,
-        True,
-    ),  # in training with probability hybrid_prob per batch, else sep_aux; inference: sep_aux
+    # hybrid: in training, with probability hybrid_prob per batch, as bidirectional, else as sep_aux;
+    # at inference as sep_aux
+    "hybrid": (True, True),
+    "uni_aux": (False, False),
+    "mba_cascade": (False, False),
 }
 """``interaction.mode`` -> (the action branch reads the past poses, the pose branch reads the past actions).
 
 A branch that does not read its past is conditioned on F_vis alone (what a row without a past gets).
 The paper's ablations (section 4.3): ``sep_aux`` (shared encoder, two heads on F_vis, no
-interaction) and ``hybrid``; the two one-way across-step variants are not in the paper.
+interaction), ``hybrid``, ``uni_aux`` (ONE diffusion head over [action, pose] per step, on F_vis)
+and ``mba_cascade`` (the prior work MBA: the pose chunk first, then the actions conditioned on it,
+within one step); the two one-way across-step variants are not in the paper.
 """
 
-NOT_BUILT_MODES = ("uni_aux", "mba_cascade")
+DIFFUSION_HEAD_MODES = ("uni_aux", "mba_cascade")
+"""Modes that replace or feed the base's action head, so need a diffusion action head (x_dp3, x_rise)."""
+
+
+@dataclass
+class SampledPoses:
+    """The pose chunk (B, H, pose_dim), already sampled with the actions (uni_aux, mba_cascade): the
+    "context" such a mode hands to the pose branch, which then has nothing left to compute."""
+
+    poses: Tensor
 
 
 @dataclass
@@ -80,8 +92,14 @@ class InteractionConfig:
             heads on F_vis, the pose head an auxiliary task), "hybrid" (each training batch, with
             probability ``hybrid_prob``, as bidirectional, otherwise as sep_aux; inference as sep_aux,
             the paper's "only keeps the action branch"). The pose head runs at inference in every mode
-            (``current_pose``), on F_vis alone where its branch reads no past.
+            (``current_pose``), on F_vis alone where its branch reads no past. "uni_aux": one
+            diffusion head (the base's action head, widened) denoises [action, pose] per step from
+            F_vis; "mba_cascade": the pose head samples the pose chunk from F_vis, and the action head
+            is conditioned on ``cascade(F_vis, that chunk)`` (in training too: the pose head's own
+            sample, not the ground truth, as MBA). Neither has an across-step history; both need a
+            diffusion action head (x_dp3, x_rise).
         hybrid_prob: "hybrid" only: probability that a training batch uses the conditions.
+        cascade_hidden_dim: "mba_cascade" only: hidden width of the cascade MLP (None = F_vis's size).
         async_pose_branch: at inference, return a chunk's actions as soon as the action head is done
             and sample its pose chunk on a background thread while the environment steps (the pose
             chunk is needed only by the next chunk, K steps later). Results are bit-identical
@@ -101,6 +119,7 @@ class InteractionConfig:
     condition_dim_feedforward: int | None = None
     mode: str = "bidirectional"
     hybrid_prob: float = 0.5
+    cascade_hidden_dim: int | None = None
     async_pose_branch: bool = True
     pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
 
@@ -108,10 +127,6 @@ class InteractionConfig:
         if not isinstance(self.n_cond_steps, int) or self.n_cond_steps < 1:
             raise ValueError(
                 f"interaction.n_cond_steps (N) must be an integer >= 1, got {self.n_cond_steps!r}"
-            )
-        if self.mode in NOT_BUILT_MODES:
-            raise ValueError(
-                f"interaction.mode={self.mode!r} is not built yet (issue 9); available: {sorted(MODES)}"
             )
         if self.mode not in MODES:
             raise ValueError(f"interaction.mode must be one of {sorted(MODES)}, got {self.mode!r}")
@@ -237,10 +252,15 @@ class PoseActionInteraction(nn.Module):
                 f"interaction.fusion={config.fusion!r}: expected one of {sorted(CONDS)} (a policy config resolves "
                 "None to its own default in __post_init__)"
             )
-        self.cond = CONDS[config.fusion].from_config(
-            config, action_dim, pose_dim, feature_dim, n_heads=n_heads, dropout=dropout
-        )
-        self.pose_head = DiffusionChunkHead(pose_dim, horizon, self.cond.pose_cond_dim, config.pose_head)
+        # uni_aux has no pose head and no phi: the (widened) action head predicts the poses too.
+        self.cond = self.pose_head = self.cascade = None
+        if config.mode != "uni_aux":
+            self.cond = CONDS[config.fusion].from_config(
+                config, action_dim, pose_dim, feature_dim, n_heads=n_heads, dropout=dropout
+            )
+            self.pose_head = DiffusionChunkHead(pose_dim, horizon, self.cond.pose_cond_dim, config.pose_head)
+        if config.mode == "mba_cascade":
+            self.cascade = CascadeCond(feature_dim, horizon, pose_dim, config.cascade_hidden_dim)
         self.register_buffer(
             "pose_noise_std",
             pose_noise_std(pose_dim, config.translation_noise_std, config.rotation_noise_std),
@@ -334,7 +354,12 @@ class PoseActionInteraction(nn.Module):
     def predict_poses(
         self, context: Any, past_actions: Tensor, has_past: Tensor, generator: torch.Generator | None = None
     ) -> Tensor:
-        """The pose branch: P = PoseHead(Cond_p(phi_p(A_prev), F_vis)) -> (B, H, pose_dim), normalised."""
+        """The pose branch: P = PoseHead(Cond_p(phi_p(A_prev), F_vis)) -> (B, H, pose_dim), normalised.
+
+        A :class:`SampledPoses` context (uni_aux, mba_cascade) is the answer already.
+        """
+        if isinstance(context, SampledPoses):
+            return context.poses
         cond = self.pose_condition(context, past_actions, has_past)
         return self.pose_head.sample(cond, generator=generator)
 

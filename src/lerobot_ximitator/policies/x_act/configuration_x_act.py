@@ -71,6 +71,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
     check_observation_settings: bool = True
 
     supported_fusions: ClassVar[tuple[str, ...]] = ("concat",)
+    diffusion_action_head: ClassVar[bool] = False  # ACT's action head is an L1 regression
 
     def __post_init__(self):
         if self.temporal_ensemble_coeff is not None:

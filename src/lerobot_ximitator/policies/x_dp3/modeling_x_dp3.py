@@ -6,14 +6,13 @@
 In training, P_prev and A_prev are the noise-augmented ground-truth chunks ``[t-N, t)`` of the
 sample; at inference they are the policy's own predictions for the steps it executed (its
 history), so no pose estimator runs. A sample or a chunk without a full past uses F_vis alone.
-Everything beyond DP3 comes from the shared core: :class:`PoseActionInteraction` (phi, Cond "add",
+Everything beyond DP3 comes from the shared core: :class:`~lerobot_ximitator.core.interaction.PoseActionInteraction` (phi, Cond "add",
 pose head, history) and :class:`DiffusionInteractionMixin` (joint loss, action branch, windows,
 history bookkeeping, current_pose).
 """
 
 from __future__ import annotations
 
-from lerobot_ximitator.core.interaction import PoseActionInteraction
 from lerobot_ximitator.core.x_policy import DiffusionInteractionMixin
 from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
@@ -25,6 +24,4 @@ class XDP3Policy(DiffusionInteractionMixin, DP3Policy):
 
     def __init__(self, config: XDP3Config, **kwargs):
         super().__init__(config, **kwargs)
-        self.interaction = PoseActionInteraction(
-            config.interaction, self.action_dim, config.pose_dim, self.feature_dim, config.horizon
-        )
+        self._build_interaction(self.feature_dim)

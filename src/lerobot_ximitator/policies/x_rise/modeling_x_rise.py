@@ -7,14 +7,13 @@
 In training, P_prev and A_prev are the noise-augmented ground-truth chunks ``[t-N, t)`` of the
 sample; at inference they are the policy's own predictions for the steps it executed (its history),
 so no pose estimator runs. A sample or a chunk without a full past uses RISE's readout (its learned
-query). Everything beyond RISE comes from the shared core: :class:`PoseActionInteraction` (phi,
+query). Everything beyond RISE comes from the shared core: :class:`~lerobot_ximitator.core.interaction.PoseActionInteraction` (phi,
 Cond "readout", pose head, history) and :class:`DiffusionInteractionMixin` (joint loss, action
 branch, windows, history bookkeeping, current_pose).
 """
 
 from __future__ import annotations
 
-from lerobot_ximitator.core.interaction import PoseActionInteraction
 from lerobot_ximitator.core.x_policy import DiffusionInteractionMixin
 from lerobot_ximitator.policies.rise.modeling_rise import RISEPolicy
 from lerobot_ximitator.policies.x_rise.configuration_x_rise import XRISEConfig
@@ -26,6 +25,4 @@ class XRISEPolicy(DiffusionInteractionMixin, RISEPolicy):
 
     def __init__(self, config: XRISEConfig, **kwargs):
         super().__init__(config, **kwargs)
-        self.interaction = PoseActionInteraction(
-            config.interaction, self.action_dim, config.pose_dim, config.dim_model, config.horizon
-        )
+        self._build_interaction(config.dim_model)

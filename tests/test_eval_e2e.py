@@ -104,3 +104,23 @@ def test_eval_with_other_observation_settings_is_a_clear_error_unless_overridden
     assert proc.returncode != 0
     assert "crop_max: trained with [0.55, 1.05, 0.6], env has [0.55, 1.05, 0.3]" in proc.stderr + proc.stdout
     run([*args, "--policy.check_observation_settings=false", f"--output_dir={tmp_path / 'knowingly'}"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("oracle", ["gt", "gt_noise"])
+def test_pose_diagnostics_with_the_oracle_report_success_next_to_the_pose_errors(checkpoint, tmp_path, oracle):
+    out = tmp_path / "oracle"
+    run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
+         "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=5", f"--oracle={oracle}", f"--output_dir={out}"])  # fmt: skip
+    summary = json.loads((out / "pose_errors.json").read_text())["summary"]
+    assert summary["oracle"] == oracle and summary["n_episodes"] == 2
+    assert summary["oracle_noise"] == ([0.2, 0.02] if oracle == "gt_noise" else None)
+    assert 0.0 <= summary["success_rate"] <= 1.0 and summary["mean_translation_error_cm"] >= 0
+
+
+@pytest.mark.slow
+def test_an_unknown_oracle_is_a_clear_error(checkpoint, tmp_path):
+    proc = run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu",
+                *ENV_ARGS, "--eval.n_episodes=1", "--eval.batch_size=1", "--oracle=truth",
+                f"--output_dir={tmp_path}"], ok=False)  # fmt: skip
+    assert proc.returncode != 0 and "--oracle must be gt or gt_noise" in proc.stdout + proc.stderr

@@ -15,10 +15,19 @@ Takes the same flags as ``lerobot-eval``::
 
     lerobot-ximitator-pose-eval --policy.path=outputs/.../pretrained_model --env.type=x_metaworld \
         --env.task=reach-v3 --eval.n_episodes=2 --eval.batch_size=2 --output_dir=outputs/pose_eval
+
+plus the paper's oracle (appendix B): ``--oracle=gt`` replaces the past-pose condition of every
+chunk with the simulator's true poses of the last N frames (the past actions stay the policy's
+own); ``--oracle=gt_noise`` adds zero-mean noise to them first (``--oracle_rotation_noise`` 0.2 rad,
+as a world-frame rotation vector applied to R; ``--oracle_translation_noise`` 0.02 m; each frame's
+noise is drawn once, seeded by ``--seed``). The success rate is reported next to the pose errors, so
+"predicted vs gt vs gt + noise" is three runs on one checkpoint with the same seeds.
 """
 
 import json
 import logging
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +39,61 @@ from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.utils import init_logging
 
-from lerobot_ximitator.pose import rotation_error, translation_error
-from lerobot_ximitator.processing import unnormalize_pose
+from lerobot_ximitator.pose import perturb_pose9d, rotation_error, translation_error
+from lerobot_ximitator.processing import normalize_pose, unnormalize_pose
 
 GT_POSE_KEY = "object_pose"
+ORACLES = (None, "gt", "gt_noise")
+
+
+@dataclass
+class PoseEvalConfig(EvalPipelineConfig):
+    """``lerobot-eval``'s config plus the oracle.
+
+    Args:
+        oracle: None (the policy's own predicted past poses), "gt" or "gt_noise" (see the module doc).
+        oracle_rotation_noise: radians, std of each component of the rotation vector ("gt_noise").
+        oracle_translation_noise: metres, std per axis ("gt_noise").
+    """
+
+    oracle: str | None = None
+    oracle_rotation_noise: float = 0.2
+    oracle_translation_noise: float = 0.02
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.oracle not in ORACLES:
+            raise ValueError(f"--oracle must be gt or gt_noise (or unset), got {self.oracle!r}")
+        if self.oracle_rotation_noise < 0 or self.oracle_translation_noise < 0:
+            raise ValueError("--oracle_rotation_noise and --oracle_translation_noise must be >= 0")
+
+
+class OraclePastPoses:
+    """The true (optionally noisy) object poses of each row's last N frames, as the policy's past poses.
+
+    ``before_step(policy)`` sets ``policy.interaction.past_pose_override`` to the last N frames seen so
+    far (frames t-N .. t-1 when called at frame t, before ``select_action``); ``after_step(true_pose)``
+    records frame t. The history's own count still decides ``has_past`` (N executed steps).
+    """
+
+    def __init__(self, preprocessor, n_cond_steps: int, noise: tuple[float, float] | None, seed: int):
+        self.preprocessor, self.noise = preprocessor, noise
+        self.frames: deque[torch.Tensor] = deque(maxlen=n_cond_steps)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def before_step(self, policy) -> None:
+        inter = policy.interaction
+        if len(self.frames) < self.frames.maxlen:
+            inter.past_pose_override = None  # no past yet: the condition is F_vis alone anyway
+            return
+        window = torch.stack(list(self.frames), dim=1)  # (B, N, 9n), metres
+        inter.past_pose_override = normalize_pose(self.preprocessor, window)
+
+    def after_step(self, true_pose: np.ndarray) -> None:
+        pose = torch.from_numpy(true_pose).double()
+        if self.noise is not None:
+            pose = perturb_pose9d(pose, *self.noise, generator=self.generator)
+        self.frames.append(pose.float())
 
 
 def _info_pose(info: dict, num_envs: int) -> np.ndarray:
@@ -46,9 +106,14 @@ def _info_pose(info: dict, num_envs: int) -> np.ndarray:
 
 
 def rollout_pose_errors(
-    policy, env, preprocessor, postprocessor, env_preprocessor, env_postprocessor, seed: int
-) -> list[dict]:
-    """Run one batch of episodes; return per-row records of predicted and true poses and errors."""
+    policy, env, preprocessor, postprocessor, env_preprocessor, env_postprocessor, seed: int,
+    oracle: str | None = None, oracle_noise: tuple[float, float] = (0.2, 0.02),
+) -> list[dict]:  # fmt: skip
+    """Run one batch of episodes; return per-row records of predicted and true poses and errors.
+
+    ``oracle`` "gt" / "gt_noise" conditions every chunk on the true (noisy: ``oracle_noise`` =
+    (rotation rad, translation m)) poses of the last N frames instead of the policy's own.
+    """
     if not hasattr(policy, "interaction"):
         raise ValueError(
             f"policy type '{policy.name}' has no pose branch: pose diagnostics need an X- policy"
@@ -64,13 +129,21 @@ def rollout_pose_errors(
     success = np.zeros(n, dtype=bool)
     rows: list[dict] = [{"pred": [], "true": [], "trans_cm": [], "rot_deg": []} for _ in range(n)]
     max_steps = env.call("_max_episode_steps")[0]
+    truth = None
+    if oracle is not None:
+        noise = oracle_noise if oracle == "gt_noise" else None
+        truth = OraclePastPoses(preprocessor, policy.config.interaction.n_cond_steps, noise, seed)
     for _ in range(max_steps):
         true_pose = _info_pose(info, n)
         obs = preprocess_observation(observation)
         obs["task"] = list(env.call("task"))
         obs = preprocessor(env_preprocessor(obs))
+        if truth is not None:
+            truth.before_step(policy)
         with torch.inference_mode():
             action = policy.select_action(obs)
+        if truth is not None:
+            truth.after_step(true_pose)
         action = env_postprocessor({"action": postprocessor(action)})["action"]
         pred = unnormalize_pose(preprocessor, policy.current_pose.float().cpu()).numpy()
         t_err = translation_error(torch.from_numpy(pred), torch.from_numpy(true_pose)).numpy() * 100
@@ -88,6 +161,7 @@ def rollout_pose_errors(
         done |= np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)
         if done.all():
             break
+    policy.interaction.past_pose_override = None
     for i, row in enumerate(rows):
         row["success"] = bool(success[i])
         row["seed"] = seeds[i]
@@ -135,7 +209,7 @@ def plot_pose_errors(episodes: list[dict], out_dir: Path) -> tuple[Path, Path]:
 
 @parser.wrap()
 def pose_eval(
-    cfg: EvalPipelineConfig,
+    cfg: PoseEvalConfig,
 ) -> dict:  # no `from __future__ import annotations`: draccus reads the type
     out_dir = Path(cfg.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -155,11 +229,16 @@ def pose_eval(
     episodes: list[dict] = []
     seed = cfg.seed or 0
     while len(episodes) < cfg.eval.n_episodes:
-        episodes += rollout_pose_errors(policy, env, pre, post, env_pre, env_post, seed + len(episodes))
+        episodes += rollout_pose_errors(
+            policy, env, pre, post, env_pre, env_post, seed + len(episodes), oracle=cfg.oracle,
+            oracle_noise=(cfg.oracle_rotation_noise, cfg.oracle_translation_noise),
+        )  # fmt: skip
     episodes = episodes[: cfg.eval.n_episodes]
     env.close()
     summary = {
         "task": cfg.env.task,
+        "oracle": cfg.oracle,
+        "oracle_noise": [cfg.oracle_rotation_noise, cfg.oracle_translation_noise] if cfg.oracle == "gt_noise" else None,
         "n_episodes": len(episodes),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "mean_translation_error_cm": float(np.mean([np.mean(e["trans_cm"]) for e in episodes])),

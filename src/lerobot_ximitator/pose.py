@@ -194,6 +194,32 @@ def rotation_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.acos(cos)
 
 
+def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vectors (axis * angle, radians) -> (..., 3, 3) rotation matrices (exp of the skew matrix)."""
+    x, y, z = rotvec.unbind(-1)
+    zero = torch.zeros_like(x)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotvec.shape[:-1], 3, 3)
+    return torch.linalg.matrix_exp(skew)
+
+
+def perturb_pose9d(
+    pose: torch.Tensor, rotation_std: float, translation_std: float, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Zero-mean noise on (..., 9n) poses, per object: ``R' = exp([w]x) R`` with a world-frame rotation
+    vector ``w ~ N(0, rotation_std^2 I)`` (radians), and ``t' = t + N(0, translation_std^2 I)`` (metres).
+
+    The paper's oracle "gt + noise" (appendix B: 0.2 rad, 0.02 m); the rotation part stays a rotation.
+    """
+    mat = pose9d_to_matrix(pose)
+    shape = (*mat.shape[:-2], 3)
+    rotvec = torch.randn(shape, generator=generator, dtype=pose.dtype, device=pose.device) * rotation_std
+    shift = torch.randn(shape, generator=generator, dtype=pose.dtype, device=pose.device) * translation_std
+    noisy = mat.clone()
+    noisy[..., :3, :3] = rotvec_to_matrix(rotvec) @ mat[..., :3, :3]
+    noisy[..., :3, 3] = mat[..., :3, 3] + shift
+    return matrix_to_pose9d(noisy)
+
+
 def orthonormalize_pose9d(pose: torch.Tensor) -> torch.Tensor:
     """Project the rotation part of (..., 9n) pose vectors onto valid rotations (Gram-Schmidt)."""
     return matrix_to_pose9d(pose9d_to_matrix(pose))

@@ -270,4 +270,12 @@ def unnormalize_pose(pipeline: PolicyProcessorPipeline, pose: torch.Tensor) -> t
     return (pose + 1) / 2 * (hi - lo) + lo
 
 
+def normalize_pose(pipeline: PolicyProcessorPipeline, pose: torch.Tensor) -> torch.Tensor:
+    """(..., 9n) poses in metres and rotation-matrix columns -> the policy's normalised pose space
+    (the inverse of :func:`unnormalize_pose`)."""
+    stats = find_normalizer(pipeline)._tensor_stats[OBJECT_POSE]
+    lo, hi = stats["min"].to(pose), stats["max"].to(pose)
+    return (pose - lo) / (hi - lo) * 2 - 1
+
+
 install_override_alias()

@@ -270,6 +270,9 @@ class PoseActionInteraction(nn.Module):
         self._pending: PendingChunk | None = None  # the last chunk, not yet in the history
         self._current: PendingChunk | None = None  # the newest chunk, whose actions are being returned
         self._returned = 0  # how many of its actions select_action has returned
+        # The paper's oracle (appendix B, lerobot-ximitator-pose-eval --oracle): (B, N, pose_dim)
+        # normalised poses that replace the history's past poses in the next chunk's condition.
+        self.past_pose_override: Tensor | None = None
 
     # --- inference state: the history of executed chunks -------------------------------------
     #
@@ -409,10 +412,22 @@ class PoseActionInteraction(nn.Module):
         return has_past & reads_poses, has_past & reads_actions
 
     def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past)."""
-        return self.history.condition(  # history settles the pending chunk first
+        """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past).
+
+        With ``past_pose_override`` set (the oracle of the pose diagnostics), the past poses are those
+        (the past actions stay the policy's own).
+        """
+        past_actions, past_poses, has_past = self.history.condition(  # history settles the pending chunk first
             reference.shape[0], self.action_dim, self.pose_dim, reference.device, reference.dtype
         )
+        if self.past_pose_override is not None:
+            if self.past_pose_override.shape != past_poses.shape:
+                raise ValueError(
+                    f"past_pose_override must be (B, N, pose_dim) = {tuple(past_poses.shape)}, got "
+                    f"{tuple(self.past_pose_override.shape)}"
+                )
+            past_poses = self.past_pose_override.to(past_poses)
+        return past_actions, past_poses, has_past
 
     def augment(self, past_actions: Tensor, past_poses: Tensor) -> tuple[Tensor, Tensor]:
         """Condition-noise augmentation of ground-truth past chunks (training only).

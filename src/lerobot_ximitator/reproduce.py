@@ -1,0 +1,373 @@
+"""lerobot-ximitator-reproduce: the paper's experiments as protocol files, run cell by cell.
+
+A protocol (``configs/protocols/<name>.json``, a :class:`ReproduceConfig` in draccus form) names
+tasks, variants (a policy type plus its options, e.g. ``x_dp3`` with
+``--policy.interaction.mode=sep_aux``) and seeds, and the budget: demos per task, training steps,
+batch size, evaluation episodes, device. For every (task, variant, seed) cell the runner
+
+1. records the demos once per (task, seed) (``lerobot-ximitator-record --seed=<seed>``),
+2. trains with the stock ``lerobot-train --policy.type=... --seed=<seed>``,
+3. evaluates with the stock ``lerobot-eval --env.type=x_metaworld`` (the same env seeds for every
+   variant and seed: ``eval_seed``),
+
+and writes ``<cell>/result.json`` last, atomically: a cell with it is done and skipped on a re-run;
+a cell without it (interrupted) is cleared and run again. ``--jobs`` runs cells in parallel. At the
+end (and after every cell) it writes ``results.csv`` (one row per cell), ``results.md`` (mean +- std
+per task and variant over seeds, beside the paper's numbers where the protocol gives them) and
+``results.png`` (bars with the std as error bars)::
+
+    lerobot-ximitator-reproduce --protocol=smoke                    # seconds (the test suite runs it)
+    lerobot-ximitator-reproduce --protocol=cpu_metaworld --jobs=1   # about two hours on 2 CPU cores
+    lerobot-ximitator-reproduce --protocol=configs/protocols/paper_metaworld.json --device=cuda --jobs=4
+    lerobot-ximitator-reproduce --protocol=n_sweep --steps=500      # any field can be overridden
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import draccus
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+PROTOCOLS_DIR = REPO_ROOT / "configs" / "protocols"
+BIN = Path(sys.executable).parent
+
+
+@dataclass
+class VariantSpec:
+    """One row of the comparison: a policy type and the options that make the variant.
+
+    Args:
+        name: the label in the results (e.g. "x_dp3", "dp3", "sep_aux").
+        policy_type: ``--policy.type``.
+        args: extra ``lerobot-train`` arguments for this variant.
+        paper: the paper's success rate (%) for this variant, where the paper has one (Table 1's
+            averages), shown beside the measured mean.
+    """
+
+    name: str
+    policy_type: str
+    args: list[str] = field(default_factory=list)
+    paper: float | None = None
+
+
+@dataclass
+class ReproduceConfig:
+    """A protocol and how to run it.
+
+    Args:
+        name: the protocol's name (results go to ``output_dir``, default ``outputs/reproduce/<name>``).
+        tasks: MetaWorld tasks (``x_metaworld`` names, e.g. "door-open-v3").
+        variants: the rows to compare.
+        seeds: training seeds; each (task, seed) gets its own demos (recorded with that seed).
+        demos: expert demos per task.
+        steps, batch_size: training budget per cell.
+        eval_episodes, eval_batch_size: ``lerobot-eval`` episodes and parallel envs per cell.
+        eval_seed: the env seed of the first evaluation episode, the same for every cell.
+        device: ``--policy.device``.
+        obs_args: observation options, given to the recorder as ``--obs.*`` and to the env as
+            ``--env.obs.*`` (e.g. ``["--obs.num_points=512"]``).
+        image_mode: the recorder's ``--dataset.image_mode`` ("none" for point-cloud policies).
+        train_args: ``lerobot-train`` arguments for every variant.
+        eval_args: ``lerobot-eval`` arguments for every cell (e.g. ``["--env.episode_length=100"]``).
+        output_dir: where data, cells and results go.
+        jobs: cells run in parallel (one machine; on a GPU several small trainings share it).
+        protocol: (command line) a protocol name under ``configs/protocols/`` or a JSON file path; its
+            fields are read first, and every other flag given overrides them.
+    """
+
+    name: str = "custom"
+    tasks: list[str] = field(default_factory=lambda: ["reach-v3"])
+    variants: list[VariantSpec] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=lambda: [0])
+    demos: int = 10
+    steps: int = 2000
+    batch_size: int = 32
+    eval_episodes: int = 50
+    eval_batch_size: int = 5
+    eval_seed: int = 1000
+    device: str = "cpu"
+    obs_args: list[str] = field(default_factory=list)
+    image_mode: str = "none"
+    train_args: list[str] = field(default_factory=list)
+    eval_args: list[str] = field(default_factory=list)
+    output_dir: str | None = None
+    jobs: int = 1
+    protocol: str | None = None
+
+    def __post_init__(self):
+        if not self.variants:
+            raise ValueError("a protocol needs at least one variant (variants: [{name, policy_type, args}])")
+        names = [v.name for v in self.variants]
+        if len(set(names)) != len(names):
+            raise ValueError(f"variant names must be unique, got {names}")
+        if not self.tasks or not self.seeds:
+            raise ValueError("a protocol needs at least one task and one seed")
+        if self.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.output_dir is None:
+            self.output_dir = f"outputs/reproduce/{self.name}"
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str
+    variant: VariantSpec
+    seed: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.task} / {self.variant.name} / seed {self.seed}"
+
+    def directory(self, out: Path) -> Path:
+        return out / "cells" / self.task / self.variant.name / f"seed{self.seed}"
+
+
+def protocol_path(protocol: str) -> Path:
+    """A protocol name (``configs/protocols/<name>.json``) or a path -> the file (a clear error if absent)."""
+    path = Path(protocol)
+    if path.suffix != ".json":
+        path = PROTOCOLS_DIR / f"{protocol}.json"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in PROTOCOLS_DIR.glob("*.json")) if PROTOCOLS_DIR.is_dir() else []
+        raise FileNotFoundError(f"no protocol file {path}; shipped protocols: {shipped} (or pass a .json path)")
+    return path
+
+
+def parse_config(args: list[str]) -> ReproduceConfig:
+    """``--protocol=<name|path>`` plus overrides -> the config (draccus reads the file, then the flags)."""
+    protocol = next((a.split("=", 1)[1] for a in args if a.startswith("--protocol=")), None)
+    rest = [a for a in args if not a.startswith("--protocol=")]
+    if protocol is None:
+        return draccus.parse(ReproduceConfig, args=rest)
+    cfg = draccus.parse(ReproduceConfig, config_path=str(protocol_path(protocol)), args=rest)
+    cfg.protocol = protocol
+    return cfg
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True)
+        return out.stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+class Runner:
+    """Runs the cells of one protocol (see the module docstring)."""
+
+    def __init__(self, cfg: ReproduceConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.output_dir)
+        self.cells = [Cell(t, v, s) for t in cfg.tasks for v in cfg.variants for s in cfg.seeds]
+        self.lock = threading.Lock()
+        self.finished = 0
+        self.commit = git_commit()
+        self.env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1"),
+                    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # fmt: skip
+
+    # --- progress ------------------------------------------------------------------------------
+
+    def say(self, cell: Cell | None, stage: str) -> None:
+        with self.lock:
+            where = f" {cell.label}:" if cell else ""
+            print(f"[{self.finished}/{len(self.cells)} cells done]{where} {stage}", flush=True)
+
+    def _run(self, args: list[str], log: Path) -> None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "w") as f:
+            proc = subprocess.run(args, env=self.env, stdout=f, stderr=subprocess.STDOUT)
+        if proc.returncode != 0:
+            tail = "".join(log.read_text().splitlines(keepends=True)[-30:])
+            raise RuntimeError(f"{Path(args[0]).name} failed (exit {proc.returncode}); log {log}:\n{tail}")
+
+    # --- stages --------------------------------------------------------------------------------
+
+    def dataset(self, task: str, seed: int) -> Path:
+        """The demos of (task, seed): recorded once (the recorder writes a dataset atomically)."""
+        root = self.out / "data" / f"{task}_seed{seed}"
+        if (root / "meta" / "info.json").is_file():
+            return root
+        self.say(None, f"recording {self.cfg.demos} demos of {task} (seed {seed})")
+        self._run([str(BIN / "lerobot-ximitator-record"), f"--task={task}", f"--num_episodes={self.cfg.demos}",
+                   f"--seed={seed}", f"--dataset.repo_id=local/{task}_seed{seed}", f"--dataset.root={root}",
+                   f"--dataset.image_mode={self.cfg.image_mode}", "--progress=false", "--overwrite=true",
+                   *self.cfg.obs_args], self.out / "data" / f"{task}_seed{seed}.log")  # fmt: skip
+        return root
+
+    def run_cell(self, cell: Cell) -> dict:
+        cfg, cell_dir = self.cfg, cell.directory(self.out)
+        done = cell_dir / "result.json"
+        if done.is_file():
+            return json.loads(done.read_text())
+        if cell_dir.exists():  # an interrupted cell: start it again from nothing
+            shutil.rmtree(cell_dir)
+        start = time.time()
+        data = self.dataset(cell.task, cell.seed)
+        self.say(cell, f"training {cell.variant.policy_type} for {cfg.steps} steps")
+        train = cell_dir / "train"
+        self._run([str(BIN / "lerobot-train"), f"--policy.type={cell.variant.policy_type}",
+                   f"--dataset.repo_id=local/{cell.task}_seed{cell.seed}", f"--dataset.root={data}",
+                   f"--output_dir={train}", f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}",
+                   f"--save_freq={cfg.steps}", f"--seed={cell.seed}", "--num_workers=0", f"--policy.device={cfg.device}",
+                   "--policy.push_to_hub=false", "--wandb.enable=false", *cfg.train_args, *cell.variant.args],
+                  cell_dir / "train.log")  # fmt: skip
+        self.say(cell, f"evaluating {cfg.eval_episodes} episodes")
+        evaluation = cell_dir / "eval"
+        env_obs = [a.replace("--obs.", "--env.obs.", 1) for a in cfg.obs_args]
+        self._run([str(BIN / "lerobot-eval"), f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
+                   f"--policy.device={cfg.device}", "--env.type=x_metaworld", f"--env.task={cell.task}", *env_obs,
+                   f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
+                   f"--seed={cfg.eval_seed}", f"--output_dir={evaluation}", *cfg.eval_args],
+                  cell_dir / "eval.log")  # fmt: skip
+        overall = json.loads((evaluation / "eval_info.json").read_text())["overall"]
+        result = {
+            "task": cell.task,
+            "variant": cell.variant.name,
+            "policy_type": cell.variant.policy_type,
+            "seed": cell.seed,
+            "success": overall["pc_success"] / 100,
+            "episodes": overall["n_episodes"],
+            "wall_s": round(time.time() - start, 1),
+            "commit": self.commit,
+        }
+        tmp = done.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result, indent=2))
+        tmp.replace(done)  # the cell's done marker, written last and atomically
+        return result
+
+    def _finish(self, cell: Cell) -> dict:
+        result = self.run_cell(cell)
+        with self.lock:
+            self.finished += 1
+        self.say(cell, f"success {100 * result['success']:.0f}% of {result['episodes']} episodes")
+        self.write_results()
+        return result
+
+    def run(self) -> list[dict]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "protocol.json").write_text(json.dumps(asdict(self.cfg), indent=2))
+        self.say(None, f"protocol '{self.cfg.name}': {len(self.cells)} cells, {self.cfg.jobs} at a time, in {self.out}")
+        for task in self.cfg.tasks:  # demos first (once each), so parallel cells never race for them
+            for seed in self.cfg.seeds:
+                self.dataset(task, seed)
+        with ThreadPoolExecutor(max_workers=self.cfg.jobs) as pool:
+            results = list(pool.map(self._finish, self.cells))
+        self.write_results()
+        return results
+
+    # --- results -------------------------------------------------------------------------------
+
+    def results(self) -> list[dict]:
+        found = [c.directory(self.out) / "result.json" for c in self.cells]
+        return [json.loads(p.read_text()) for p in found if p.is_file()]
+
+    def write_results(self) -> None:
+        with self.lock:
+            rows = self.results()
+            write_csv(rows, self.out / "results.csv")
+            (self.out / "results.md").write_text(markdown_table(rows, self.cfg))
+            if rows:
+                bar_chart(rows, self.cfg, self.out / "results.png")
+
+
+COLUMNS = ("task", "variant", "policy_type", "seed", "success", "episodes", "wall_s", "commit")
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def _stats(rows: list[dict], task: str | None, variant: str) -> tuple[float, float, int] | None:
+    """Mean and std (over seeds) of the success in %, and the number of seeds; None if no cell is done.
+
+    Over tasks (task None): each seed's mean over the tasks first, then mean and std over seeds.
+    """
+    picked = [r for r in rows if r["variant"] == variant and (task is None or r["task"] == task)]
+    if not picked:
+        return None
+    by_seed: dict[int, list[float]] = {}
+    for r in picked:
+        by_seed.setdefault(r["seed"], []).append(100 * r["success"])
+    per_seed = [float(np.mean(v)) for v in by_seed.values()]
+    return float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)
+
+
+def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
+    """Success (%) as mean +- std over seeds, per task and variant, an average column, the paper's number."""
+    head = ["variant", *cfg.tasks, "average", "paper"]
+    lines = [
+        f"# {cfg.name}: success rate (%), mean +- std over seeds",
+        "",
+        f"{len(rows)} of {len(cfg.tasks) * len(cfg.variants) * len(cfg.seeds)} cells done; {cfg.demos} demos per task, "
+        f"{cfg.steps} training steps at batch {cfg.batch_size}, {cfg.eval_episodes} evaluation episodes per cell "
+        f"(env seeds from {cfg.eval_seed}), seeds {cfg.seeds}. The std is over training seeds (n in brackets); with "
+        f"{cfg.eval_episodes} episodes a success rate p alone has a binomial std of about "
+        f"sqrt(p(1-p)/{cfg.eval_episodes}) (7 points at p = 0.5 and 50 episodes).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for v in cfg.variants:
+        cells = []
+        for task in [*cfg.tasks, None]:
+            s = _stats(rows, task, v.name)
+            cells.append("-" if s is None else f"{s[0]:.1f} +- {s[1]:.1f} (n={s[2]})")
+        paper = "-" if v.paper is None else f"{v.paper:.1f}"
+        lines.append("| " + " | ".join([v.name, *cells, paper]) + " |")
+    if any(v.paper is not None for v in cfg.variants):
+        lines += ["", "paper: the paper's Table 1 average for the variant over its MetaWorld tasks (other tasks, "
+                  "budgets and seeds than most protocols here: a reference, not a like-for-like comparison)."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(rows: list[dict], cfg: ReproduceConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [*cfg.tasks, "average"]
+    width = 0.8 / len(cfg.variants)
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.8))
+    for i, v in enumerate(cfg.variants):
+        stats = [_stats(rows, None if g == "average" else g, v.name) for g in groups]
+        means = [s[0] if s else 0.0 for s in stats]
+        stds = [s[1] if s else 0.0 for s in stats]
+        ax.bar(np.arange(len(groups)) + (i - (len(cfg.variants) - 1) / 2) * width, means, width, yerr=stds,
+               capsize=3, label=v.name)  # fmt: skip
+    ax.set_xticks(np.arange(len(groups)), groups, rotation=20, ha="right")
+    ax.set(ylabel="success (%)", ylim=(0, 105), title=f"{cfg.name} (mean +- std over seeds)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO)
+    cfg = parse_config(sys.argv[1:] if argv is None else argv)
+    runner = Runner(cfg)
+    runner.run()
+    print(f"results: {runner.out / 'results.csv'}, {runner.out / 'results.md'}, {runner.out / 'results.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""lerobot-ximitator-reproduce: the protocols parse, the smoke protocol runs end to end, re-runs skip
+finished cells and redo an interrupted one, and the tables aggregate over seeds."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+from test_eval_e2e import BIN
+
+from lerobot_ximitator.reproduce import (
+    PROTOCOLS_DIR,
+    ReproduceConfig,
+    VariantSpec,
+    markdown_table,
+    parse_config,
+)
+
+
+def test_every_shipped_protocol_parses_and_an_override_wins():
+    names = sorted(p.stem for p in PROTOCOLS_DIR.glob("*.json"))
+    assert {"smoke", "cpu_metaworld", "paper_metaworld", "n_sweep"} <= set(names)
+    for name in names:
+        cfg = parse_config([f"--protocol={name}"])
+        assert cfg.name == name and cfg.variants and cfg.output_dir == f"outputs/reproduce/{name}"
+    cfg = parse_config(["--protocol=cpu_metaworld", "--steps=5", "--jobs=2"])
+    assert cfg.steps == 5 and cfg.jobs == 2 and len(cfg.seeds) >= 2
+    paper = parse_config(["--protocol=paper_metaworld"])
+    assert len(paper.tasks) == 10 and len(paper.seeds) == 3 and paper.eval_episodes == 300
+    modes = {a for v in paper.variants for a in v.args}
+    assert {f"--policy.interaction.mode={m}" for m in ("sep_aux", "uni_aux", "hybrid", "mba_cascade")} <= modes
+    sweep = parse_config(["--protocol=n_sweep"])
+    assert [a for v in sweep.variants for a in v.args] == [f"--policy.interaction.n_cond_steps={n}" for n in (4, 8, 16)]
+
+
+def test_an_unknown_protocol_names_the_shipped_ones():
+    with pytest.raises(FileNotFoundError, match="shipped protocols: .*smoke"):
+        parse_config(["--protocol=nope"])
+
+
+def test_the_table_is_mean_and_std_over_seeds_with_the_papers_number():
+    cfg = ReproduceConfig(
+        name="t", tasks=["a", "b"], seeds=[0, 1],
+        variants=[VariantSpec("x", "x_dp3", paper=62.15), VariantSpec("y", "dp3")],
+    )  # fmt: skip
+    rows = [
+        {"task": "a", "variant": "x", "seed": 0, "success": 0.5},
+        {"task": "a", "variant": "x", "seed": 1, "success": 0.7},
+        {"task": "b", "variant": "x", "seed": 0, "success": 0.1},
+        {"task": "b", "variant": "x", "seed": 1, "success": 0.3},
+        {"task": "a", "variant": "y", "seed": 0, "success": 0.2},
+    ]
+    table = markdown_table(rows, cfg)
+    x_row = next(line for line in table.splitlines() if line.startswith("| x |"))
+    # a: 60 +- 10; b: 20 +- 10; average: seed means 30 and 50 -> 40 +- 10
+    assert x_row == "| x | 60.0 +- 10.0 (n=2) | 20.0 +- 10.0 (n=2) | 40.0 +- 10.0 (n=2) | 62.1 |"
+    y_row = next(line for line in table.splitlines() if line.startswith("| y |"))
+    assert y_row == "| y | 20.0 +- 0.0 (n=1) | - | 20.0 +- 0.0 (n=1) | - |"
+    assert "5 of 8 cells done" in table
+
+
+def _reproduce(out: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    args = [str(BIN / "lerobot-ximitator-reproduce"), "--protocol=smoke", f"--output_dir={out}"]
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+@pytest.mark.slow
+def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path):
+    out = tmp_path / "smoke"
+    proc = _reproduce(out)
+    assert "[2/2 cells done]" in proc.stdout and "training dp3" in proc.stdout
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(r["variant"] for r in rows) == ["dp3", "x_dp3"]
+    assert all(r["episodes"] == "1" and 0.0 <= float(r["success"]) <= 1.0 and r["commit"] for r in rows)
+    assert (out / "results.png").stat().st_size > 0 and "| x_dp3 |" in (out / "results.md").read_text()
+    cell = out / "cells" / "reach-v3" / "x_dp3" / "seed0"
+    ckpt = cell / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json"
+    assert json.loads(ckpt.read_text())["interaction"]["n_cond_steps"] == 4  # the variant's own args
+    done_dp3 = (out / "cells" / "reach-v3" / "dp3" / "seed0" / "result.json").stat().st_mtime
+
+    # an interrupted cell: no result.json, a half-written training directory
+    (cell / "result.json").unlink()
+    (cell / "train" / "checkpoints").rename(cell / "train" / "half_written")
+    proc = _reproduce(out)
+    assert "training x_dp3" in proc.stdout and "training dp3" not in proc.stdout  # only that cell again
+    assert "recording" not in proc.stdout  # the demos are kept
+    assert (cell / "result.json").is_file() and not (cell / "train" / "half_written").exists()
+    assert (out / "cells" / "reach-v3" / "dp3" / "seed0" / "result.json").stat().st_mtime == done_dp3

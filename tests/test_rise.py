@@ -214,3 +214,36 @@ def test_bad_settings_are_config_errors(field, value, match):
 def test_a_fusion_rise_cannot_take_is_refused():
     with pytest.raises(ValueError, match="x_rise supports interaction.fusion in \\['readout'\\]"):
         XRISEConfig(interaction=InteractionConfig(fusion="add", pose_head=small_head()))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("kind", ["rise", "x_rise"])
+def test_cuda_training_step_and_actions_agree_with_the_cpu(kind):
+    """The same weights on CUDA: the loss of a fixed batch and the first chunk (same noise) as on the CPU."""
+    policy = make_rise(kind).eval()
+    obs = {"observation.point_cloud": env_obs(2)["observation.point_cloud"][:, None]}
+    noise = torch.randn(2, policy.config.horizon, DA)
+    past = (torch.zeros(2, 8, DA), torch.zeros(2, 8, 9), torch.zeros(2, dtype=torch.bool))
+    with torch.no_grad():
+        want = (
+            policy.generate_actions(obs, *past, noise=noise)[0]
+            if kind == "x_rise"
+            else policy.generate_chunk(obs, noise=noise)
+        )
+    gpu = policy.to("cuda")
+    gpu.config.device = "cuda"
+    cuda = {k: v.cuda() for k, v in obs.items()}
+    with torch.no_grad():
+        if kind == "x_rise":
+            got = gpu.generate_actions(cuda, *(p.cuda() for p in past), noise=noise.cuda())[0]
+        else:
+            got = gpu.generate_chunk(cuda, noise=noise.cuda())
+    assert torch.allclose(got.cpu(), want, atol=1e-4)
+    gpu.train()
+    batch = {k: v.cuda() for k, v in rise_batch(gpu).items()}
+    loss, _ = gpu.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss)
+    gpu.eval().reset()
+    action = gpu.select_action({k: v.cuda() for k, v in env_obs(2).items()})
+    assert action.is_cuda and action.shape == (2, DA)

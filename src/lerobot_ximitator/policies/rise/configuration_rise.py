@@ -67,7 +67,8 @@ class RISEConfig(PointCloudDiffusionConfig):
         n_obs_steps: 1 (RISE encodes the current cloud only).
         use_point_color: voxel features xyz + rgb (RISE) instead of xyz (X-RISE) on a (P, 6) cloud.
         voxel_size: voxel edge in metres.
-        encoder_widths: the sparse ResNet14's stage widths (64, 128, 256, 512).
+        encoder_widths: the sparse ResNet's stage widths, one BasicBlock each: (64, 128, 256, 512) is
+            RISE's ResNet14 (tokens at stride 32); fewer stages give a finer token stride 2**(1 + stages).
         max_tokens: tokens per cloud (stride-32 voxels); a cloud with more is truncated
             deterministically (a logged warning).
         token_truncation: which tokens a truncated cloud keeps: "even" (evenly spaced in voxel order,

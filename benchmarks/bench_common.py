@@ -188,6 +188,17 @@ def settle(policy: torch.nn.Module) -> None:
         interaction.settle()
 
 
+def prepare_eval(policy: torch.nn.Module) -> None:
+    """Eval mode, reset; an X- policy gets a full history of N executed (zero) steps: the steady state
+    of an episode, where every chunk has a past (has_past=True)."""
+    policy.eval()
+    policy.reset()
+    interaction = getattr(policy, "interaction", None)
+    if interaction is not None:
+        n = interaction.config.n_cond_steps
+        interaction.history.append(torch.zeros(1, n, interaction.action_dim), torch.zeros(1, n, interaction.pose_dim))
+
+
 def time_to_action(
     policies: dict[str, torch.nn.Module], obs: dict[str, torch.Tensor], repeats: int, warmup: int = 2
 ) -> dict[str, list[float]]:

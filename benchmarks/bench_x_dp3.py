@@ -58,6 +58,7 @@ from bench_common import (  # noqa: E402
     loadavg,
     loader_pass,
     machine,
+    prepare_eval,
     render_table,
     report,
     time_to_action,
@@ -164,14 +165,6 @@ def loop_env() -> XMetaWorldEnvConfig:
 def loop_batch(obs: dict) -> dict[str, torch.Tensor]:
     batch = preprocess_observation(obs)
     return {k: batch[k] for k in (POINT_CLOUD, "observation.state")}
-
-
-def prepare_eval(policy: DP3Policy) -> None:
-    policy.eval()
-    policy.reset()
-    if isinstance(policy, XDP3Policy):  # steady state: a full history of N executed steps (has_past=True)
-        n = policy.config.interaction.n_cond_steps
-        policy.interaction.history.append(torch.zeros(1, n, ACTION_DIM), torch.zeros(1, n, POSE_DIM))
 
 
 def xdp3_action_only(policy: XDP3Policy, obs: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -47,6 +47,7 @@ from bench_common import (  # noqa: E402
     interleaved,
     loadavg,
     machine,
+    prepare_eval,
     render_table,
     report,
     time_to_action,
@@ -117,14 +118,6 @@ def make_train_step(policy: RISEPolicy, clouds: torch.Tensor) -> Callable[[], No
         optimizer.step()
 
     return step
-
-
-def prepare_eval(policy: RISEPolicy) -> None:
-    policy.eval()
-    policy.reset()
-    if isinstance(policy, XRISEPolicy):  # steady state: a full history of N executed steps (has_past=True)
-        n = policy.config.interaction.n_cond_steps
-        policy.interaction.history.append(torch.zeros(1, n, ACTION_DIM), torch.zeros(1, n, POSE_DIM))
 
 
 def ms(t: Timing) -> Timing:

@@ -173,7 +173,7 @@ def test_every_camera_is_upright(mw_builder):
     obs = b.build()
     assert list(obs["pixels"]) == list(METAWORLD_CAMERAS) and set(b.timings_ms) >= {"render", "cameras"}
     m, d, h = b.model, b.data, 64
-    hand = d.xpos[b._body_hand].copy()
+    hand = d.body("hand").xpos.copy()
     for name in METAWORLD_CAMERAS:
         cid = b.image_cameras[name]
         image = obs["pixels"][name]

@@ -285,9 +285,12 @@ def test_bad_observation_config():
         ObservationConfig(state="joint_angles")
     with pytest.raises(ValueError):
         ObservationConfig(crop_min=[0, 0, 0], crop_max=[1, -1, 1])
-    with pytest.raises(ValueError, match="Camera"):
-        env = make_metaworld_env("reach-v3")
-        ObservationBuilder(env, "reach-v3", ObservationConfig(camera_name="nope"))
+    with pytest.raises(ValueError, match="camera_name 'nope' is not a camera of the metaworld models"):
+        ObservationConfig(camera_name="nope")
+    with pytest.raises(ValueError, match="'fixed' is not a camera of the metaworld models"):
+        ObservationConfig(camera_name="fixed")  # an Adroit camera with a MetaWorld state
+    with pytest.raises(ValueError, match="Fetch cameras"):
+        ObservationConfig(preset="fetch", cameras=["corner2"])
 
 
 @pytest.mark.parametrize(("task", "preset"), [("stick-pull-v3", "default"), ("pick-out-of-hole-v3", "dp3")])

@@ -32,14 +32,15 @@ import contextlib  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 import weakref  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
 from typing import Any  # noqa: E402
 
 import fpsample  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.observation_config import ADROIT_HAND_JOINTS, ObservationConfig  # noqa: E402
 from lerobot_ximitator.envs.tasks import TASK_TARGETS, TargetSpec, check_task  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM, pose9d_from_matrix_np  # noqa: E402
 
@@ -326,27 +327,122 @@ def read_object_pose(data: Any, targets: list[ResolvedTarget]) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-class ObservationBuilder:
-    """Turns the current state of a MetaWorld env into the observation dict (see module docstring).
+@dataclass(frozen=True)
+class Scene:
+    """What the observation builder needs from one MuJoCo env: its model and data and the env's own parts.
+
+    Everything else (cameras, crop, sampling, state) comes from :class:`~.observation_config.ObservationConfig`.
+
+    Attributes:
+        model, data: the env's ``mujoco.MjModel`` / ``mujoco.MjData`` (read at every build, never copied).
+        name: the task, for error messages.
+        targets: the frames whose poses form ``object_pose`` (:class:`~.tasks.TargetSpec`), in order.
+        prepare: called after ``mj_forward`` and before rendering, to draw what the env itself draws
+            only in its own ``render()`` (MetaWorld's goal markers, Fetch's ``target0``); None: nothing.
+        goal_sites: returns the names of the goal-marker sites (spheres) whose visible pixels may get
+            ``ObservationConfig.goal_points`` of the points; read at every build (goals change).
+        flipped_cameras: cameras whose renders come out rotated by 180 degrees (turned upright).
+    """
+
+    model: Any
+    data: Any
+    name: str
+    targets: tuple[TargetSpec, ...]
+    prepare: Callable[[], None] | None = None
+    goal_sites: Callable[[], list[str]] = field(default=lambda: [])
+    flipped_cameras: frozenset[str] = frozenset()
+
+
+def _site(model: Any, name: str, scene: str) -> int:
+    idx = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name))
+    if idx < 0:
+        raise RuntimeError(
+            f"Site {name!r}, which the observation state reads, is not in the model of {scene}"
+        )
+    return idx
+
+
+def _body(model: Any, name: str, scene: str) -> int:
+    idx = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name))
+    if idx < 0:
+        raise RuntimeError(
+            f"Body {name!r}, which the observation state reads, is not in the model of {scene}"
+        )
+    return idx
+
+
+def _qpos_addresses(model: Any, joints: tuple[str, ...] | list[str], scene: str) -> np.ndarray:
+    out = []
+    for name in joints:
+        jid = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name))
+        if jid < 0:
+            raise RuntimeError(
+                f"Joint {name!r}, which the observation state reads, is not in the model of {scene}"
+            )
+        out.append(int(model.jnt_qposadr[jid]))
+    return np.asarray(out, dtype=np.int64)
+
+
+def state_reader(model: Any, state: str, scene: str = "this env") -> Callable[[Any], np.ndarray]:
+    """A function ``data -> agent_pos (D,) float32`` for ``ObservationConfig.state`` on ``model``.
+
+    Looks up the bodies, sites and joints once; raises RuntimeError if ``model`` lacks one (a state of
+    another env family).
+    """
+    if state in ("tcp_fingers", "hand_fingers"):
+        right, left = _site(model, "rightEndEffector", scene), _site(model, "leftEndEffector", scene)
+        hand = _body(model, "hand", scene)
+
+        def fingers(d: Any) -> np.ndarray:
+            r, lft = d.site_xpos[right], d.site_xpos[left]
+            # tcp_fingers: MetaWorld's tcp_center (finger midpoint); hand_fingers: the hand body, as DP3.
+            first = (r + lft) / 2.0 if state == "tcp_fingers" else d.xpos[hand]
+            return np.concatenate([first, r, lft]).astype(np.float32)
+
+        return fingers
+    if state == "hand_gripper":
+        hand = _body(model, "hand", scene)
+        rclaw, lclaw = _body(model, "rightclaw", scene), _body(model, "leftclaw", scene)
+
+        def hand_gripper(d: Any) -> np.ndarray:
+            gap = np.linalg.norm(d.xpos[rclaw] - d.xpos[lclaw])
+            opening = np.clip(gap / 0.1, 0.0, 1.0)
+            return np.concatenate([d.xpos[hand], [opening]]).astype(np.float32)
+
+        return hand_gripper
+    if state == "adroit_hand":
+        adr = _qpos_addresses(model, ADROIT_HAND_JOINTS, scene)
+        return lambda d: d.qpos[adr].astype(np.float32)
+    if state == "fetch_gripper":
+        grip = _site(model, "robot0:grip", scene)
+        fingers_adr = _qpos_addresses(
+            model, ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint"), scene
+        )
+        return lambda d: np.concatenate([d.site_xpos[grip], d.qpos[fingers_adr]]).astype(np.float32)
+    raise ValueError(f"Unknown observation state {state!r}")
+
+
+class MujocoObservationBuilder:
+    """Turns the current state of any MuJoCo env into the observation dict (see module docstring).
 
     One builder per env: it owns one ``mujoco.Renderer`` (created with shadows and multisampling off,
     ~3x faster on CPU) and renders RGB and depth of ``camera_name`` in a single pass; each other camera
     of ``config.cameras`` costs one more RGB pass with the same renderer. Creating it sets
     ``model.vis.quality`` and, if ``config.camera_pos`` is given, ``model.cam_pos`` of ``camera_name``.
+    The env-specific parts (target frames, goal markers, flipped cameras) come in a :class:`Scene`;
+    :class:`ObservationBuilder` is the MetaWorld one, :mod:`.x_robotics` builds those of Adroit and Fetch.
 
     Args:
-        env: a raw MetaWorld env from :func:`make_metaworld_env`.
-        task: its v3 task name (selects the target objects).
-        config: observation settings.
+        scene: the env's model, data and table entries.
+        config: observation settings (their ``state`` must read this env's robot).
     """
 
-    def __init__(self, env: Any, task: str, config: ObservationConfig | None = None) -> None:
-        self.task = check_task(task)
+    def __init__(self, scene: Scene, config: ObservationConfig | None = None) -> None:
+        self.scene = scene
         self.config = config or ObservationConfig()
         self.config.validate()
-        self.env = env
-        self.model = env.model
-        self.data = env.data
+        self.model = scene.model
+        self.data = scene.data
         cfg = self.config
         h, w = cfg.image_height, cfg.image_width
 
@@ -378,13 +474,9 @@ class ObservationBuilder:
         rot = np.asarray(cfg.crop_rotation, dtype=np.float64).reshape(3, 3)
         # None = axis-aligned world box: the original code path, so the default preset is bit-identical.
         self._crop_rot: np.ndarray | None = None if np.array_equal(rot, np.eye(3)) else rot
-        self._flip = cfg.camera_name in _FLIPPED_CAMERAS
-        self.targets = resolve_targets(self.model, self.task)
-        self._site_right = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "rightEndEffector")
-        self._site_left = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "leftEndEffector")
-        self._body_hand = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "hand")
-        self._body_rclaw = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "rightclaw")
-        self._body_lclaw = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "leftclaw")
+        self._flip = cfg.camera_name in scene.flipped_cameras
+        self.targets = [_resolve_target(self.model, spec, scene.name) for spec in scene.targets]
+        self._agent_pos = state_reader(self.model, cfg.state, scene.name)
         self._site_ids: dict[str, int] = {}
         extent = float(self.model.stat.extent)
         self._znear = float(self.model.vis.map.znear) * extent
@@ -397,7 +489,7 @@ class ObservationBuilder:
         if cam_id < 0:
             names = [self.model.camera(i).name for i in range(self.model.ncam)]
             raise ValueError(
-                f"Camera {name!r} (observation setting {option}) not in the MuJoCo model of {self.task}; "
+                f"Camera {name!r} (observation setting {option}) not in the MuJoCo model of {self.scene.name}; "
                 f"cameras: {names}"
             )
         return int(cam_id)
@@ -492,7 +584,7 @@ class ObservationBuilder:
 
         Other cameras pass through.
         """
-        flip = self._flip if camera is None else camera in _FLIPPED_CAMERAS
+        flip = self._flip if camera is None else camera in self.scene.flipped_cameras
         return np.ascontiguousarray(np.flip(image, (0, 1))) if flip else image
 
     def render_cameras(self, rgb: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -517,16 +609,7 @@ class ObservationBuilder:
 
     def agent_pos(self) -> np.ndarray:
         """Robot state (D,) float32, see ``ObservationConfig.state``."""
-        d = self.data
-        if self.config.state in ("tcp_fingers", "hand_fingers"):
-            right = d.site_xpos[self._site_right]
-            left = d.site_xpos[self._site_left]
-            # tcp_fingers: MetaWorld's tcp_center (finger midpoint); hand_fingers: the hand body, as DP3.
-            first = (right + left) / 2.0 if self.config.state == "tcp_fingers" else d.xpos[self._body_hand]
-            return np.concatenate([first, right, left]).astype(np.float32)
-        gap = np.linalg.norm(d.xpos[self._body_rclaw] - d.xpos[self._body_lclaw])
-        opening = np.clip(gap / 0.1, 0.0, 1.0)
-        return np.concatenate([d.xpos[self._body_hand], [opening]]).astype(np.float32)
+        return self._agent_pos(self.data)
 
     def object_pose(self) -> np.ndarray:
         """Target objects' world poses (9n,) float32: per object ``[t(3), R[:,0](3), R[:,1](3)]``."""
@@ -538,22 +621,6 @@ class ObservationBuilder:
 
     # -- the observation ---------------------------------------------------------------
 
-    def place_goal_markers(self) -> None:
-        """With ``goal_markers_at_target``, draw the goal markers at the goal (:func:`goal_site_targets`).
-
-        ``mj_forward`` recomputes every site from the model, which puts the goal marker of some tasks
-        away from the goal (sweep's at the world origin, assembly's pegTop off the table) and shows the
-        unused second marker of door-lock/unlock and faucet-close. MetaWorld itself writes its goal sites' positions into
-        ``data.site_xpos`` after each step, so its renders (and DP3's) show them there; this does the
-        same. Rendering only: the next ``mj_step`` recomputes ``site_xpos`` anyway.
-        """
-        if not self.config.goal_markers_at_target:
-            return
-        for name, pos in goal_site_targets(self.env):
-            sid = self._site_id(name)
-            if sid >= 0:
-                self.data.site_xpos[sid] = pos
-
     def _site_id(self, name: str) -> int:
         sid = self._site_ids.get(name)
         if sid is None:
@@ -561,14 +628,14 @@ class ObservationBuilder:
         return sid
 
     def goal_site_ids(self) -> list[int]:
-        """Site ids of the task's goal markers (see :func:`goal_site_targets`), in MetaWorld's order."""
-        ids = [self._site_id(name) for name, _ in goal_site_targets(self.env)]
+        """Site ids of the scene's goal markers (``Scene.goal_sites``; MetaWorld: :func:`goal_site_targets`)."""
+        ids = [self._site_id(name) for name in self.scene.goal_sites()]
         return [i for i in ids if i >= 0]
 
     def goal_pixel_mask(self, depth: np.ndarray) -> np.ndarray:
         """Boolean (H*W,) mask of the pixels that show one of the task's goal markers.
 
-        Goal markers are spheres (every MetaWorld v3 goal site; others are skipped), so visibility is a
+        Goal markers are spheres (every MetaWorld v3 goal site, Fetch's target0; others are skipped), so visibility is a
         ray-sphere test against the rendered depth: no extra render pass. Agrees with MuJoCo's
         segmentation rendering up to silhouette pixels (``tests/test_observation.py``).
         """
@@ -685,7 +752,8 @@ class ObservationBuilder:
         # without recomputing them (assembly-v3's nut body is 18 cm off right after reset).
         # mj_forward leaves the trajectory unchanged (the solver warm start is only saved by mj_step).
         mujoco.mj_forward(self.model, self.data)
-        self.place_goal_markers()
+        if self.scene.prepare is not None:
+            self.scene.prepare()
         rgb, depth = self.render_rgbd()
         tc = time.perf_counter()
         pixels = self.render_cameras(rgb) if self.image_cameras else self.to_upright(rgb)
@@ -723,3 +791,46 @@ class ObservationBuilder:
             self.close()
         except Exception:
             pass
+
+
+class ObservationBuilder(MujocoObservationBuilder):
+    """The MetaWorld builder: :class:`MujocoObservationBuilder` with a MetaWorld task's table entries.
+
+    Targets from :data:`~.tasks.TASK_TARGETS`, goal markers from the env's ``_target_site_config``
+    (:func:`goal_site_targets`), the corner cameras turned upright.
+
+    Args:
+        env: a raw MetaWorld env from :func:`make_metaworld_env`.
+        task: its v3 task name (selects the target objects).
+        config: observation settings.
+    """
+
+    def __init__(self, env: Any, task: str, config: ObservationConfig | None = None) -> None:
+        self.task = check_task(task)
+        self.env = env
+        scene = Scene(
+            model=env.model,
+            data=env.data,
+            name=self.task,
+            targets=TASK_TARGETS[self.task],
+            prepare=self.place_goal_markers,
+            goal_sites=lambda: [name for name, _ in goal_site_targets(env)],
+            flipped_cameras=_FLIPPED_CAMERAS,
+        )
+        super().__init__(scene, config)
+
+    def place_goal_markers(self) -> None:
+        """With ``goal_markers_at_target``, draw the goal markers at the goal (:func:`goal_site_targets`).
+
+        ``mj_forward`` recomputes every site from the model, which puts the goal marker of some tasks
+        away from the goal (sweep's at the world origin, assembly's pegTop off the table) and shows the
+        unused second marker of door-lock/unlock and faucet-close. MetaWorld itself writes its goal sites' positions into
+        ``data.site_xpos`` after each step, so its renders (and DP3's) show them there; this does the
+        same. Rendering only: the next ``mj_step`` recomputes ``site_xpos`` anyway.
+        """
+        if not self.config.goal_markers_at_target:
+            return
+        for name, pos in goal_site_targets(self.env):
+            sid = self._site_id(name)
+            if sid >= 0:
+                self.data.site_xpos[sid] = pos

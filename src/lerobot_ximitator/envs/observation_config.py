@@ -1,4 +1,4 @@
-"""Settings of the shared MetaWorld observation builder (light: no mujoco import).
+"""Settings of the shared observation builder, for MetaWorld, Adroit and Fetch (light: no mujoco import).
 
 The same :class:`ObservationConfig` is a field of the recorder's config (``--obs.*``) and of the
 ``x_metaworld`` EnvConfig (``--env.obs.*``): record and evaluate with the same values, or the policy
@@ -17,6 +17,12 @@ unset (None) takes the preset's value, and a field given explicitly overrides th
   visible pixels of the goal markers.
 * ``dp3_exact``: ``dp3`` with plain farthest point sampling (``goal_points=0``), i.e. DP3's own sampling,
   in which the goal marker of reach/push gets 0-2 of the 512 points (docs/metaworld.md).
+* ``adroit``: the Adroit hand tasks (``--env.type=x_adroit``): camera ``vil_camera``, the box over the table
+  without its top, the 24 hand joints as state (DP3's).
+* ``fetch``: the Fetch tasks (``--env.type=x_fetch``): camera ``external_camera_0``, the box over the table
+  without its top, gripper position + finger joints as state, 16 points kept for the goal marker.
+
+The ``state`` decides the env family (:data:`STATE_ENV`): cameras are checked against that family's.
 """
 
 from __future__ import annotations
@@ -25,7 +31,29 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-STATE_DIMS: dict[str, int] = {"tcp_fingers": 9, "hand_fingers": 9, "hand_gripper": 4}
+ADROIT_HAND_JOINTS: tuple[str, ...] = (
+    "WRJ1", "WRJ0", "FFJ3", "FFJ2", "FFJ1", "FFJ0", "MFJ3", "MFJ2", "MFJ1", "MFJ0",
+    "RFJ3", "RFJ2", "RFJ1", "RFJ0", "LFJ4", "LFJ3", "LFJ2", "LFJ1", "LFJ0",
+    "THJ4", "THJ3", "THJ2", "THJ1", "THJ0",
+)  # fmt: skip
+"""The 24 wrist and finger joints of the Adroit hand, in model order (every Adroit task has them): DP3's
+Adroit ``agent_pos`` (its ``obs[3:27]`` of door, ``obs[2:26]`` of hammer, ...), read here from ``qpos``."""
+
+STATE_DIMS: dict[str, int] = {
+    "tcp_fingers": 9,
+    "hand_fingers": 9,
+    "hand_gripper": 4,
+    "adroit_hand": len(ADROIT_HAND_JOINTS),
+    "fetch_gripper": 5,
+}
+STATE_ENV: dict[str, str] = {
+    "tcp_fingers": "metaworld",
+    "hand_fingers": "metaworld",
+    "hand_gripper": "metaworld",
+    "adroit_hand": "adroit",
+    "fetch_gripper": "fetch",
+}
+"""The env family whose robot each ``state`` reads (its bodies, sites and joints exist only there)."""
 STATE_NAMES: dict[str, list[str]] = {
     "tcp_fingers": [
         "tcp.x", "tcp.y", "tcp.z",
@@ -38,6 +66,8 @@ STATE_NAMES: dict[str, list[str]] = {
         "left_finger.x", "left_finger.y", "left_finger.z",
     ],
     "hand_gripper": ["hand.x", "hand.y", "hand.z", "gripper_opening"],
+    "adroit_hand": list(ADROIT_HAND_JOINTS),
+    "fetch_gripper": ["grip.x", "grip.y", "grip.z", "right_finger", "left_finger"],
 }  # fmt: skip
 
 CROP_FRAMES: tuple[str, ...] = ("world", "camera")
@@ -53,6 +83,17 @@ METAWORLD_CAMERAS: tuple[str, ...] = (
 """The cameras of every MetaWorld v3 model (metaworld 3.0.0, all 50 tasks; ``tests/test_cameras.py`` checks
 the real models). ``corner``, ``corner2`` and ``corner3`` render upside down and are turned upright;
 ``behindGripper`` and ``gripperPOV`` ride on the hand."""
+ADROIT_CAMERAS: tuple[str, ...] = ("fixed", "vil_camera", "view_1", "view_2", "view_3", "view_4", "view_5")
+"""Cameras of the Adroit models (gymnasium-robotics 1.4.2): ``fixed`` and ``vil_camera`` in every task,
+``view_1`` ... ``view_5`` in pen only (the builder raises for a camera its task's model lacks)."""
+FETCH_CAMERAS: tuple[str, ...] = ("external_camera_0", "head_camera_rgb", "gripper_camera_rgb")
+"""Cameras of the Fetch models (gymnasium-robotics 1.4.2): a fixed one facing the robot across the table,
+and the robot's head and gripper cameras."""
+ENV_CAMERAS: dict[str, tuple[str, ...]] = {
+    "metaworld": METAWORLD_CAMERAS,
+    "adroit": ADROIT_CAMERAS,
+    "fetch": FETCH_CAMERAS,
+}
 IDENTITY_ROTATION: list[float] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 
 
@@ -124,10 +165,39 @@ _DP3_EXACT_PRESET: dict[str, Any] = {
 # The fix of DP3's "target missing": the 6-19 goal-marker pixels get up to 16 of the points (plain FPS: 0-2).
 _DP3_PRESET: dict[str, Any] = {**_DP3_EXACT_PRESET, "goal_points": 16}
 
+_ADROIT_PRESET: dict[str, Any] = {
+    **_DEFAULT_PRESET,
+    # The Adroit models' own camera behind the hand, 1.2 m up, that sees the whole table (the models'
+    # `fixed` camera cuts the door's frame off); DP3 adds a camera of its own to the XML instead.
+    "camera_name": "vil_camera",
+    "camera_pos": [],
+    # The table top is the plane z = 0: the box starts 5 mm above it, so the points are the hand, the
+    # arm, the objects, the door and the nail board, not the table.
+    "crop_min": [-0.6, -0.6, 0.005],
+    "crop_max": [0.6, 0.6, 0.9],
+    "state": "adroit_hand",
+}
+
+_FETCH_PRESET: dict[str, Any] = {
+    **_DEFAULT_PRESET,
+    # The fixed camera across the table from the robot, looking at the workspace.
+    "camera_name": "external_camera_0",
+    "camera_pos": [],
+    # Above the table top (z = 0.4) over the area where Fetch draws objects and goals; the goal
+    # marker (target0, a 2 cm sphere) is drawn at the goal as Fetch's own renders do, and up to 16
+    # points are kept for its pixels so the policy sees where the object must go.
+    "crop_min": [1.0, 0.35, 0.405],
+    "crop_max": [1.7, 1.15, 1.1],
+    "state": "fetch_gripper",
+    "goal_points": 16,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "default": _DEFAULT_PRESET,
     "dp3": _DP3_PRESET,
     "dp3_exact": _DP3_EXACT_PRESET,
+    "adroit": _ADROIT_PRESET,
+    "fetch": _FETCH_PRESET,
 }
 """Complete observation settings by preset name (``--obs.preset=NAME``)."""
 
@@ -140,7 +210,8 @@ class ObservationConfig:
     docstring and :data:`PRESETS`). After construction every field holds a concrete value.
 
     Attributes:
-        preset: name of the base settings, one of :data:`PRESETS` (``default``, ``dp3``, ``dp3_exact``).
+        preset: name of the base settings, one of :data:`PRESETS` (MetaWorld: ``default``, ``dp3``,
+            ``dp3_exact``; ``adroit``; ``fetch``).
         image_height, image_width: size of the RGB image and of the depth image the points come from.
         camera_name: MuJoCo camera of the point cloud (its depth image) and, without ``cameras``, of the
             one RGB image ``pixels``. ``corner``/``corner2``/``corner3`` images come out rotated by 180
@@ -173,6 +244,10 @@ class ObservationConfig:
             left finger positions: DP3's MetaWorld ``agent_pos``.
             ``hand_gripper`` (4): hand xyz + gripper opening in [0, 1], i.e. MetaWorld's ``obs[:4]`` as
             LeRobot's metaworld env uses.
+            ``adroit_hand`` (24): the Adroit hand's wrist and finger joint positions
+            (:data:`ADROIT_HAND_JOINTS`), DP3's Adroit ``agent_pos`` (the arm's joints are left out, as there).
+            ``fetch_gripper`` (5): Fetch's grip site position and its two finger joints (Fetch's ``obs[0:3]``
+            and ``obs[9:11]``).
         goal_points: at most this many of the P points are reserved for the visible pixels of the task's
             goal markers (MetaWorld's goal sites, spheres 0.5-2 cm in radius, 6-19 pixels at 128x128);
             the other points are sampled from the rest of the crop. 0: plain FPS over the crop. Must be
@@ -272,7 +347,18 @@ class ObservationConfig:
                 f"goal_points must be in [0, num_points) = [0, {self.num_points}), got {self.goal_points}: "
                 "it is how many of the num_points points are reserved for the goal markers"
             )
-        _check_cameras(self.cameras)
+        _check_cameras(self.cameras, self.env_family)
+        family_cameras = ENV_CAMERAS[self.env_family]
+        if self.camera_name not in family_cameras:
+            raise ValueError(
+                f"camera_name {self.camera_name!r} is not a camera of the {self.env_family} models (state "
+                f"{self.state!r} is a {self.env_family} robot's); cameras: {list(family_cameras)}"
+            )
+
+    @property
+    def env_family(self) -> str:
+        """The env family these settings are for (``metaworld``, ``adroit``, ``fetch``), given by ``state``."""
+        return STATE_ENV[self.state]
 
     @property
     def point_dim(self) -> int:
@@ -337,16 +423,17 @@ def _camera_list(value: Any) -> Any:
     return value
 
 
-def _check_cameras(cameras: Any) -> None:
-    """ValueError unless ``cameras`` is a list of distinct MetaWorld camera names."""
+def _check_cameras(cameras: Any, family: str = "metaworld") -> None:
+    """ValueError unless ``cameras`` is a list of distinct camera names of the ``family`` models."""
     example = "e.g. --obs.cameras='[corner2,gripperPOV]' or --obs.cameras=corner2,gripperPOV"
     if not isinstance(cameras, list) or not all(isinstance(c, str) for c in cameras):
         raise ValueError(f"cameras must be a list of camera names ({example}), got {cameras!r}")
-    unknown = [c for c in cameras if c not in METAWORLD_CAMERAS]
+    known = ENV_CAMERAS[family]
+    unknown = [c for c in cameras if c not in known]
     if unknown:
+        label = "MetaWorld v3" if family == "metaworld" else family.capitalize()
         raise ValueError(
-            f"Unknown camera(s) {unknown} in cameras; MetaWorld v3 cameras: {list(METAWORLD_CAMERAS)} "
-            f"({example})"
+            f"Unknown camera(s) {unknown} in cameras; {label} cameras: {list(known)} ({example})"
         )
     repeated = sorted({c for c in cameras if cameras.count(c) > 1})
     if repeated:

@@ -1,15 +1,16 @@
 """lerobot-ximitator: X-Imitator policies (bidirectional action-pose interaction) for LeRobot.
 
 Importing this package (LeRobot does it through the ``lerobot_policy_ximitator`` shim) registers
-the policy types ``dp3``, ``x_dp3``, ``x_act``, ``rise`` and ``x_rise`` and the env type ``x_metaworld``, and installs the per-feature
+the policy types ``dp3``, ``x_dp3``, ``x_act``, ``rise`` and ``x_rise`` and the env types ``x_metaworld``, ``x_adroit`` and ``x_fetch``, and installs the per-feature
 data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 """
 
 from lerobot_ximitator import processing as _processing  # noqa: F401  (registers the normaliser step)
 from lerobot_ximitator.data import windows as _windows
 
-# registers the x_metaworld env type; needs only lerobot (mujoco/metaworld load lazily)
+# register the env types; need only lerobot (mujoco/metaworld/gymnasium_robotics load lazily)
 from lerobot_ximitator.envs import x_metaworld_config as _x_metaworld_config  # noqa: F401
+from lerobot_ximitator.envs import x_robotics_config as _x_robotics_config  # noqa: F401
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 from lerobot_ximitator.policies.rise.configuration_rise import RISEConfig
 from lerobot_ximitator.policies.x_act.configuration_x_act import XACTConfig

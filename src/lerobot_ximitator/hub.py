@@ -145,7 +145,11 @@ def _options(config: Any) -> list[tuple[str, Any, str]]:
         rows += [
             ("interaction.mode", inter.mode, "which past chunk conditions which branch"),
             ("interaction.n_cond_steps", inter.n_cond_steps, "N, length of the past action / pose chunk"),
-            ("interaction.pose_loss_weight", inter.pose_loss_weight, "lambda in L = L_action + lambda L_pose"),
+            (
+                "interaction.pose_loss_weight",
+                inter.pose_loss_weight,
+                "lambda in L = L_action + lambda L_pose",
+            ),
             ("interaction.fusion", inter.fusion, "how a past chunk joins the base's features"),
         ]
     return [row for row in rows if row[1] is not None]
@@ -217,7 +221,9 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
     sidecar = read_dataset_sidecar(dataset_root) or {}
     tasks = sidecar.get("tasks") or []
     targets = sidecar.get("targets") or {}
-    target_text = "; ".join(f"{task}: " + ", ".join(f"`{n}`" for n in names) for task, names in targets.items())
+    target_text = "; ".join(
+        f"{task}: " + ", ".join(f"`{n}`" for n in names) for task, names in targets.items()
+    )
     env = sidecar.get("env_type", "x_metaworld")
     flags = " ".join(env_obs_flags(sidecar)) if sidecar else ""
     description = (
@@ -308,7 +314,9 @@ def push_checkpoint(cfg: PushConfig) -> None:
     if cfg.eval_info is not None:
         path = Path(cfg.eval_info)
         if not path.is_file():
-            raise FileNotFoundError(f"--eval_info={path} does not exist (lerobot-eval writes <output_dir>/eval_info.json)")
+            raise FileNotFoundError(
+                f"--eval_info={path} does not exist (lerobot-eval writes <output_dir>/eval_info.json)"
+            )
         eval_info = json.loads(path.read_text())
     if not (ckpt / "train_config.json").is_file():
         raise ValueError(f"{ckpt} has no train_config.json: push a checkpoint written by lerobot-train")

@@ -142,7 +142,9 @@ def protocol_path(protocol: str) -> Path:
         path = PROTOCOLS_DIR / f"{protocol}.json"
     if not path.is_file():
         shipped = sorted(p.stem for p in PROTOCOLS_DIR.glob("*.json")) if PROTOCOLS_DIR.is_dir() else []
-        raise FileNotFoundError(f"no protocol file {path}; shipped protocols: {shipped} (or pass a .json path)")
+        raise FileNotFoundError(
+            f"no protocol file {path}; shipped protocols: {shipped} (or pass a .json path)"
+        )
     return path
 
 
@@ -159,7 +161,9 @@ def parse_config(args: list[str]) -> ReproduceConfig:
 
 def git_commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True
+        )
         return out.stdout.strip() or "unknown"
     except OSError:
         return "unknown"
@@ -259,7 +263,10 @@ class Runner:
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "protocol.json").write_text(json.dumps(asdict(self.cfg), indent=2))
-        self.say(None, f"protocol '{self.cfg.name}': {len(self.cells)} cells, {self.cfg.jobs} at a time, in {self.out}")
+        self.say(
+            None,
+            f"protocol '{self.cfg.name}': {len(self.cells)} cells, {self.cfg.jobs} at a time, in {self.out}",
+        )
         for task in self.cfg.tasks:  # demos first (once each), so parallel cells never race for them
             for seed in self.cfg.seeds:
                 self.dataset(task, seed)

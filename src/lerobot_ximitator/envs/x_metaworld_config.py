@@ -28,6 +28,33 @@ from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, resolve_tasks
 from lerobot_ximitator.features import POINT_CLOUD
 
 
+def set_observation_features(
+    features: dict[str, PolicyFeature], features_map: dict[str, str], obs: ObservationConfig
+) -> None:
+    """Fill an EnvConfig's ``features`` / ``features_map`` with the observation of ``obs`` (in place).
+
+    ``agent_pos`` -> ``observation.state``, ``point_cloud`` -> ``observation.point_cloud``, and one image
+    (``pixels`` -> ``observation.image``) or one per camera (``pixels/<cam>`` -> ``observation.images.<cam>``,
+    LeRobot's names for a dict of images). Image keys of other settings are dropped first (a config
+    reloaded from JSON brings the ones it was saved with). Shared by every env type of this package.
+    """
+    features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.state_dim,))
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(obs.image_height, obs.image_width, 3))
+    images = (
+        {f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in obs.cameras}
+        if obs.cameras
+        else {"pixels": OBS_IMAGE}
+    )
+    for table in (features, features_map):
+        for key in [k for k in table if (k == "pixels" or k.startswith("pixels/")) and k not in images]:
+            del table[key]
+    for key, policy_key in images.items():
+        features[key] = image
+        features_map[key] = policy_key
+    # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
+    features["point_cloud"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.num_points, obs.point_dim))
+
+
 @EnvConfig.register_subclass("x_metaworld")
 @dataclass
 class XMetaWorldEnvConfig(EnvConfig):
@@ -74,27 +101,13 @@ class XMetaWorldEnvConfig(EnvConfig):
         if self.episode_length is not None and self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1 or None, got {self.episode_length}")
         self.obs.validate()
-        o = self.obs
-        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(o.state_dim,))
-        image = PolicyFeature(type=FeatureType.VISUAL, shape=(o.image_height, o.image_width, 3))
-        # One image ("pixels" -> observation.image), or one per camera, as LeRobot's multi-camera envs:
-        # "pixels/<cam>" -> observation.images.<cam> (preprocess_observation's names for a dict).
-        images = (
-            {f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in o.cameras}
-            if o.cameras
-            else {"pixels": OBS_IMAGE}
-        )
-        # Drop the image keys of other settings (a config reloaded from JSON brings the ones it was saved with).
-        for table in (self.features, self.features_map):
-            for key in [k for k in table if (k == "pixels" or k.startswith("pixels/")) and k not in images]:
-                del table[key]
-        for key, policy_key in images.items():
-            self.features[key] = image
-            self.features_map[key] = policy_key
-        # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
-        self.features["point_cloud"] = PolicyFeature(
-            type=FeatureType.STATE, shape=(o.num_points, o.point_dim)
-        )
+        if self.obs.env_family != "metaworld":
+            raise ValueError(
+                f"--env.obs.state={self.obs.state} reads the {self.obs.env_family} robot; x_metaworld needs a "
+                f"MetaWorld preset (default, dp3, dp3_exact). For {self.obs.env_family}, use "
+                f"--env.type=x_{self.obs.env_family}."
+            )
+        set_observation_features(self.features, self.features_map, self.obs)
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:

@@ -1,0 +1,244 @@
+"""Gymnasium envs for ``--env.type=x_adroit`` and ``--env.type=x_fetch``: gymnasium-robotics with point clouds.
+
+The same observation as ``x_metaworld`` (:mod:`.x_metaworld`), from the same builder
+(:class:`~.observation.MujocoObservationBuilder`) with the task's table entry (:mod:`.robotics_tasks`):
+
+* ``pixels``      uint8 (H, W, 3), or ``{camera: uint8 (H, W, 3)}`` with ``obs.cameras``
+* ``point_cloud`` float32 (P, 3|6), world frame, cropped and sampled as ``obs`` says
+* ``agent_pos``   float32 (D,): ``adroit_hand`` (24 hand joints) or ``fetch_gripper`` (grip xyz + 2 fingers)
+
+The ground-truth ``object_pose`` float32 (9n,) is in ``info["object_pose"]`` only; ``info["is_success"]``
+is the env's own success (Adroit ``info["success"]``, Fetch ``info["is_success"]``). Fetch's goal marker
+``target0`` is drawn at the goal before rendering, as Fetch's own ``render()`` does.
+
+The simulator is made on the first ``reset()``/``render()`` (inside the worker of an async vector env).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import contextlib  # noqa: E402
+import io  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
+from typing import Any  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, RoboticsTask, robotics_tasks  # noqa: E402
+from lerobot_ximitator.envs.x_metaworld import observation_space_for  # noqa: E402
+from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
+
+
+def make_robotics_sim(task: RoboticsTask) -> Any:
+    """The raw (unwrapped) gymnasium-robotics env of ``task``: a ``MujocoEnv`` (Adroit) or ``MujocoFetchEnv``."""
+    # gymnasium_robotics prints a note about Adroit's v1 dense rewards at import; we use success only.
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import gymnasium_robotics
+
+        gym.register_envs(gymnasium_robotics)
+        env = gym.make(task.env_id, disable_env_checker=True)
+    return env.unwrapped
+
+
+def robotics_scene(sim: Any, task: RoboticsTask):
+    """The :class:`~.observation.Scene` of a :func:`make_robotics_sim` env."""
+    import mujoco
+
+    from lerobot_ximitator.envs.observation import Scene
+
+    if task.family == "fetch":
+        # Fetch moves its goal site to the goal only in its render callback; so do we, before each render.
+        return Scene(
+            sim.model,
+            sim.data,
+            f"x_fetch {task.name}",
+            task.targets,
+            prepare=sim._render_callback,
+            goal_sites=lambda: ["target0"],
+        )
+    if task.name == "relocate":
+        # Relocate's goal is a translucent site sphere, drawn without depth: made opaque, its surface is
+        # in the depth image and so in the point cloud (the goal moves every episode; without it the
+        # cloud would not say where to take the ball).
+        sid = int(mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_SITE, "target"))
+        sim.model.site_rgba[sid, 3] = 1.0
+    return Scene(sim.model, sim.data, f"x_adroit {task.name}", task.targets)
+
+
+class XRoboticsEnv(gym.Env):
+    """One Adroit or Fetch task with the shared observation builder.
+
+    Args:
+        task: the task's table entry (:func:`~.robotics_tasks.robotics_task`).
+        obs: observation settings (``ObservationConfig(preset="adroit" | "fetch")`` and overrides); their
+            ``state`` must be the family's. Must match the recording's.
+        episode_length: step cap; None = the task's (Adroit 200, Fetch 50).
+        terminate_on_success: end the episode at the first successful step.
+        render_mode: only ``"rgb_array"``.
+
+    Attributes used by ``lerobot-eval``: ``task``, ``task_description``, ``_max_episode_steps``,
+    ``metadata["render_fps"]``. Used by the recorder and the converter: ``raw_obs`` (the env's own
+    observation, the scripted experts' input), ``sim`` (the gymnasium-robotics env) and ``builder``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        task: RoboticsTask,
+        obs: ObservationConfig | None = None,
+        episode_length: int | None = None,
+        terminate_on_success: bool = True,
+        render_mode: str = "rgb_array",
+    ) -> None:
+        super().__init__()
+        if render_mode != "rgb_array":
+            raise ValueError(f"x_{task.family} supports render_mode='rgb_array' only, got {render_mode!r}")
+        self.spec_entry = task
+        self.task = task.name
+        self.task_description = task.description
+        self.obs_config = obs or ObservationConfig(preset=task.family)
+        self.obs_config.validate()
+        if self.obs_config.env_family != task.family:
+            raise ValueError(
+                f"Observation state {self.obs_config.state!r} is for {self.obs_config.env_family}, not "
+                f"{task.family}: use --env.obs.preset={task.family} (or its state)."
+            )
+        self.metadata = {**self.metadata, "render_fps": FAMILY_FPS[task.family]}
+        self._max_episode_steps = int(episode_length or task.episode_length)
+        if self._max_episode_steps < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        self.terminate_on_success = terminate_on_success
+        self.render_mode = render_mode
+        self.pose_dim = POSE_DIM * task.num_targets
+        self.observation_space = observation_space_for(self.obs_config)
+        self.action_space = spaces.Box(-1.0, 1.0, (task.action_dim,), dtype=np.float32)
+
+        self.sim: Any = None
+        self.builder: Any = None
+        self.raw_obs: Any = None
+        self._elapsed = 0
+        self._seeded = False
+        self._last_pixels: np.ndarray | dict[str, np.ndarray] | None = None
+        self._last_pose: np.ndarray | None = None
+
+    def _ensure_sim(self) -> None:
+        if self.sim is not None:
+            return
+        from lerobot_ximitator.envs.observation import MujocoObservationBuilder
+
+        self.sim = make_robotics_sim(self.spec_entry)
+        self.builder = MujocoObservationBuilder(robotics_scene(self.sim, self.spec_entry), self.obs_config)
+
+    def observe(self) -> dict[str, Any]:
+        """The observation of the simulator's current state (``object_pose`` kept aside for ``info``)."""
+        full = self.builder.build()
+        self._last_pixels = full["pixels"]
+        self._last_pose = full.pop("object_pose")
+        return full
+
+    @property
+    def object_pose(self) -> np.ndarray | None:
+        """Ground-truth target poses (9n,) of the last observation."""
+        return self._last_pose
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Start an episode; with ``seed`` the initial state (object, goal) is a function of the seed."""
+        super().reset(seed=seed)
+        self._ensure_sim()
+        sim_seed = seed
+        if sim_seed is None and not self._seeded:
+            sim_seed = int(self.np_random.integers(0, 2**31 - 1))
+        if sim_seed is not None:
+            self._seeded = True
+        self.raw_obs, _ = self.sim.reset(seed=sim_seed)
+        self._elapsed = 0
+        obs = self.observe()
+        return obs, {"is_success": False, "object_pose": self._last_pose}
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        """Apply one action in [-1, 1] (clipped); returns the gymnasium 5-tuple."""
+        if self.sim is None:
+            raise RuntimeError("Call reset() before step()")
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"Expected an action of shape {self.action_space.shape}, got {action.shape}")
+        action = np.clip(action, -1.0, 1.0)
+        self.raw_obs, reward, _, _, sim_info = self.sim.step(action)
+        self._elapsed += 1
+        success = bool(sim_info.get(self.spec_entry.success_key, 0.0))
+        obs = self.observe()
+        terminated = success and self.terminate_on_success
+        truncated = self._elapsed >= self._max_episode_steps
+        info: dict[str, Any] = {"is_success": success, "object_pose": self._last_pose}
+        return obs, float(reward), terminated, truncated, info
+
+    def render(self) -> np.ndarray:
+        """RGB frame (H, W, 3) uint8: the last observation's image (its first camera's with ``obs.cameras``)."""
+        if self._last_pixels is None:
+            self._ensure_sim()
+            self.observe()
+        assert self._last_pixels is not None
+        pixels = self._last_pixels
+        if isinstance(pixels, dict):
+            pixels = pixels[self.obs_config.cameras[0]]
+        return pixels.copy()
+
+    def close(self) -> None:
+        """Free the renderer and the simulator."""
+        if self.builder is not None:
+            self.builder.close()
+            self.builder = None
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+
+
+def _make_env(
+    task: RoboticsTask, obs: ObservationConfig, episode_length: int | None, terminate_on_success: bool
+) -> gym.Env:
+    return XRoboticsEnv(
+        task, obs=obs, episode_length=episode_length, terminate_on_success=terminate_on_success
+    )
+
+
+def create_x_robotics_envs(
+    family: str,
+    task: str | list[str],
+    n_envs: int,
+    use_async_envs: bool = False,
+    obs: ObservationConfig | None = None,
+    episode_length: int | None = None,
+    terminate_on_success: bool = True,
+) -> dict[str, dict[int, Any]]:
+    """Vector envs as ``lerobot-eval`` expects, ``{task: {0: VectorEnv of n_envs}}`` (as ``x_metaworld``)."""
+    from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
+
+    if not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+    obs = obs or ObservationConfig(preset=family)
+    out: dict[str, dict[int, Any]] = {}
+    for spec in robotics_tasks(family, task):
+        fn: Callable[[], gym.Env] = partial(_make_env, spec, obs, episode_length, terminate_on_success)
+        if use_async_envs and n_envs > 1:
+            venv: Any = _LazyAsyncVectorEnv(
+                [fn] * n_envs,
+                observation_space=observation_space_for(obs),
+                action_space=spaces.Box(-1.0, 1.0, (spec.action_dim,), dtype=np.float32),
+                metadata={"render_modes": ["rgb_array"], "render_fps": FAMILY_FPS[family]},
+            )
+        else:
+            venv = gym.vector.SyncVectorEnv([freeze_after_episode_end(fn) for _ in range(n_envs)])
+        out[spec.name] = {0: venv}
+    return out

@@ -1,4 +1,4 @@
-"""``lerobot-ximitator-record``: record MetaWorld scripted-expert demos as a LeRobotDataset v3.
+"""``lerobot-ximitator-record``: record scripted-expert demos (MetaWorld, Fetch) as a LeRobotDataset v3.
 
 Every frame goes through the same env and observation builder as ``--env.type=x_metaworld``
 (:class:`~lerobot_ximitator.envs.x_metaworld.XMetaWorldEnv`), so a policy trained on the recording sees
@@ -50,19 +50,14 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from lerobot_ximitator.envs.families import env_family  # noqa: E402
 from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
-from lerobot_ximitator.envs.tasks import (  # noqa: E402
-    TASK_TARGETS,
-    XMETAWORLD_FPS,
-    default_episode_length,
-    expert_policy_name,
-    flat_tasks,
-    num_targets,
-)
+from lerobot_ximitator.envs.x_robotics_config import FetchObservationConfig  # noqa: E402
 from lerobot_ximitator.features import OBJECT_POSE, OBSERVATION_SIDECAR, POINT_CLOUD  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
+"""MetaWorld's (and Fetch's) action entries; Adroit's are its actuated joints."""
 SIDECAR = OBSERVATION_SIDECAR
 IMAGE = "observation.image"
 """The one image of a recording without ``--obs.cameras`` (LeRobot's ``OBS_IMAGE``)."""
@@ -103,8 +98,12 @@ class RecordConfig:
     """Arguments of ``lerobot-ximitator-record`` (draccus: ``--task=... --dataset.root=...``).
 
     Attributes:
-        task: a v3 task, a difficulty group (``hard``...) or a comma-separated list. All tasks of one
-            dataset must have the same number of target objects (``observation.object_pose`` size).
+        env: the env family, ``metaworld`` (default) or ``fetch`` (``--env=fetch``, whose defaults are
+            :class:`FetchRecordConfig`'s). ``adroit`` has no scripted expert: its demos come from
+            ``lerobot-ximitator-convert-minari``.
+        task: MetaWorld: a v3 task, a difficulty group (``hard``...) or a comma-separated list; Fetch:
+            ``push``, ``pick_and_place`` or both. All tasks of one dataset must have the same number of
+            target objects (``observation.object_pose`` size).
         num_episodes: successful episodes to keep per task.
         seed: seed of the first attempt of each task; attempt k uses ``seed + k``.
         max_attempts: attempts per task before giving up (default ``3 * num_episodes``).
@@ -121,6 +120,7 @@ class RecordConfig:
         progress: show a tqdm progress bar.
     """
 
+    env: str = "metaworld"
     task: str = "assembly-v3"
     num_episodes: int = 10
     seed: int = 0
@@ -135,6 +135,12 @@ class RecordConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        env_family(self.env)  # raises for an unknown env
+        if self.obs.env_family != self.env:
+            raise ValueError(
+                f"The observation settings are for {self.obs.env_family} (state {self.obs.state!r}), but "
+                f"--env={self.env}: use --obs.preset={self.env if self.env != 'metaworld' else 'default'}."
+            )
         if self.num_episodes < 1:
             raise ValueError(f"num_episodes must be >= 1, got {self.num_episodes}")
         if self.max_attempts is not None and self.max_attempts < 1:
@@ -149,12 +155,25 @@ class RecordConfig:
     @property
     def tasks(self) -> list[str]:
         """The expanded list of tasks (raises ValueError for unsupported names)."""
-        return flat_tasks(self.task)
+        return env_family(self.env).tasks(self.task)
 
     @property
     def attempts_per_task(self) -> int:
         """Maximum number of attempts per task."""
         return self.max_attempts if self.max_attempts is not None else 3 * self.num_episodes
+
+
+@dataclass
+class FetchRecordConfig(RecordConfig):
+    """:class:`RecordConfig` of ``--env=fetch``: task ``push`` and the ``fetch`` observation preset by default."""
+
+    env: str = "fetch"
+    task: str = "push"
+    obs: FetchObservationConfig = field(default_factory=FetchObservationConfig)
+
+
+RECORD_CONFIGS: dict[str, type[RecordConfig]] = {"metaworld": RecordConfig, "fetch": FetchRecordConfig}
+"""The config class of each ``--env`` the recorder records (its defaults are that env's)."""
 
 
 @dataclass
@@ -192,9 +211,13 @@ class RecordSummary:
 # --------------------------------------------------------------------------------------
 
 
-def dataset_features(cfg: RecordConfig, n_objects: int) -> dict[str, dict[str, Any]]:
-    """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame)."""
-    o = cfg.obs
+def dataset_features(
+    obs: ObservationConfig, image_mode: str, n_objects: int, action_names: list[str] | None = None
+) -> dict[str, dict[str, Any]]:
+    """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame, ``image_mode``
+    ``video|image|none``, actions named ``action_names``; default MetaWorld's four)."""
+    o = obs
+    action_names = list(action_names or ACTION_NAMES)
     feats: dict[str, dict[str, Any]] = {
         POINT_CLOUD: {
             "dtype": "float32",
@@ -207,12 +230,12 @@ def dataset_features(cfg: RecordConfig, n_objects: int) -> dict[str, dict[str, A
             "shape": (POSE_DIM * n_objects,),
             "names": pose_feature_names(n_objects, frame="world"),
         },
-        "action": {"dtype": "float32", "shape": (4,), "names": list(ACTION_NAMES)},
+        "action": {"dtype": "float32", "shape": (len(action_names),), "names": action_names},
     }
-    if cfg.dataset.image_mode != "none":
+    if image_mode != "none":
         for key in image_keys(o):
             feats[key] = {
-                "dtype": cfg.dataset.image_mode,
+                "dtype": image_mode,
                 "shape": (o.image_height, o.image_width, 3),
                 "names": ["height", "width", "channels"],
             }
@@ -240,12 +263,14 @@ def _frame(obs: dict[str, Any], pose: np.ndarray, action: np.ndarray, task: str,
 def run_expert_episode(
     env: Any, policy: Any, seed: int, steps_after_success: int, with_image: bool = True
 ) -> tuple[bool, list[dict]]:
-    """One scripted-expert attempt in an :class:`XMetaWorldEnv` (``terminate_on_success=False``).
+    """One scripted-expert attempt in an eval env (``terminate_on_success=False``), any family.
 
     Returns ``(success, frames)``; each frame holds the observation before its action, the action
-    actually sent (clipped to [-1, 1], float32 (4,)), the object pose, and the task description.
+    actually sent (clipped to [-1, 1], float32 (A,)), the object pose, and the task description.
     """
     obs, info = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset()  # experts with a phase (Fetch pick-and-place) start over
     frames: list[dict] = []
     success_at: int | None = None
     cap = env._max_episode_steps
@@ -434,150 +459,204 @@ def push_dataset(repo_id: str, root: Path, private: bool = False) -> None:
 # --------------------------------------------------------------------------------------
 
 
+class DatasetWriter:
+    """Writes a LeRobotDataset so that ``root`` ends up holding either the whole new dataset or what it had.
+
+    Use as a context manager. Entering undoes what an earlier, killed writer into the same root left
+    (:func:`recover_interrupted_install`; the messages are in ``recovered``), raises FileExistsError if the
+    root is occupied (and not ``overwrite``), and creates the dataset in a temporary sibling of the root.
+    :meth:`add_episode` adds one episode; :meth:`commit` finalizes it, writes the sidecar and installs it
+    at the root. Leaving the block without a commit (an exception, Ctrl-C) removes the temporary folder
+    and leaves the root as it was. Used by the recorder and by the Minari converter.
+
+    Args:
+        root: final dataset folder.
+        dataset: output settings (repo id, image mode, codec, writer threads).
+        fps: dataset fps (the env family's control rate).
+        features: LeRobotDataset feature spec (:func:`dataset_features`).
+        robot_type: the dataset's ``robot_type``.
+        overwrite: replace a non-empty ``root``.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        dataset: RecordDatasetConfig,
+        fps: int,
+        features: dict[str, dict[str, Any]],
+        robot_type: str,
+        overwrite: bool = False,
+    ) -> None:
+        self.root, self.cfg, self.fps, self.features = root, dataset, fps, features
+        self.robot_type, self.overwrite = robot_type, overwrite
+        self.recovered: list[str] = []
+        self.token = _new_token()
+        self.tmp = _recording_dir(root, self.token)
+        self.ds: Any = None
+        self.installed = False
+        self.episodes = 0
+        self.frames = 0
+
+    def __enter__(self) -> "DatasetWriter":
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.recovered = recover_interrupted_install(self.root)
+        for message in self.recovered:
+            print(f"Recovered: {message}")
+        _check_root(self.root, self.overwrite)
+        self.root.parent.mkdir(parents=True, exist_ok=True)
+        with_image = self.cfg.image_mode != "none"
+        create_kwargs: dict[str, Any] = {}
+        if self.cfg.image_mode == "video":
+            from lerobot.configs.video import RGBEncoderConfig
+
+            create_kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec=self.cfg.vcodec)
+            create_kwargs["streaming_encoding"] = self.cfg.streaming_encoding
+        try:
+            self.ds = LeRobotDataset.create(
+                repo_id=self.cfg.repo_id,
+                fps=self.fps,
+                features=self.features,
+                root=self.tmp,
+                robot_type=self.robot_type,
+                use_videos=self.cfg.image_mode == "video",
+                image_writer_threads=self.cfg.image_writer_threads if with_image else 0,
+                **create_kwargs,
+            )
+        except BaseException:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
+        return self
+
+    def add_episode(self, frames: list[dict]) -> int:
+        """Add one episode's frames; returns its ``episode_index``."""
+        for frame in frames:
+            self.ds.add_frame(frame)
+        self.ds.save_episode()
+        self.episodes += 1
+        self.frames += len(frames)
+        return self.episodes - 1
+
+    def commit(self, sidecar: dict[str, Any]) -> None:
+        """Finalize, write ``sidecar`` to ``meta/x_metaworld.json`` and install the dataset at the root."""
+        if self.frames == 0:
+            raise RuntimeError("No episode to write: nothing was installed.")
+        self.ds.finalize()
+        _write_json_atomic(self.tmp / SIDECAR, sidecar)
+        images = self.tmp / "images"
+        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+            shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
+        _install(self.tmp, self.root, self.overwrite, self.token)
+        self.installed = True
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if not self.installed:
+            if self.ds is not None:
+                # Finalize the half-written copy now, so its writer's __del__ cannot recreate files later.
+                with contextlib.suppress(Exception):
+                    self.ds.finalize()
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        if exc_type is KeyboardInterrupt:
+            if self.installed:
+                print(f"\nInterrupted after the new dataset was installed at {self.root}.")
+            else:
+                print(
+                    f"\nInterrupted: nothing was written to {self.root}; what was there before is unchanged."
+                )
+
+
 def record(cfg: RecordConfig) -> RecordSummary:
     """Record ``cfg.num_episodes`` successful expert episodes per task into ``--dataset.root``.
 
     First undoes what an earlier, killed recording into the same root left (:func:`recover_interrupted_install`,
     printed and returned in ``RecordSummary.recovered``). Raises FileExistsError before recording if the
-    root is occupied (and not ``--overwrite``), ValueError for unsupported tasks or mixed object counts,
-    RuntimeError if no episode succeeded or a requested push fails (the local dataset is then kept). If
-    recording fails or is interrupted, the root keeps what it had (nothing, or the previous dataset) and no
-    temporary folder remains.
+    root is occupied (and not ``--overwrite``), ValueError for unsupported tasks, mixed object counts or
+    an env without an expert, RuntimeError if no episode succeeded or a requested push fails (the local
+    dataset is then kept). If recording fails or is interrupted, the root keeps what it had (nothing, or
+    the previous dataset) and no temporary folder remains (:class:`DatasetWriter`).
     """
-    import metaworld.policies
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
-
+    family = env_family(cfg.env)
     tasks = cfg.tasks
-    counts = {t: num_targets(t) for t in tasks}
+    counts = {t: len(family.targets(t)) for t in tasks}
     if len(set(counts.values())) > 1:
         raise ValueError(
             "All tasks of one dataset must have the same number of target objects (observation.object_pose "
             f"has a fixed size); got {counts}. Record them into separate datasets."
         )
+    actions = {t: family.action_names(t) for t in tasks}
+    if len({tuple(a) for a in actions.values()}) > 1:
+        raise ValueError(f"All tasks of one dataset must have the same actions; got {actions}")
+    experts = {t: family.make_expert(t) for t in tasks}  # before any file is touched: raises if none
     n_objects = next(iter(counts.values()))
     root = _resolve_root(cfg)
-    recovered = recover_interrupted_install(root)
-    for message in recovered:
-        print(f"Recovered: {message}")
-    _check_root(root, cfg.overwrite)
-    root.parent.mkdir(parents=True, exist_ok=True)
-    token = _new_token()
-    tmp = _recording_dir(root, token)
     with_image = cfg.dataset.image_mode != "none"
     episodes: list[dict[str, Any]] = []
-    installed = False
-
     kept = dict.fromkeys(tasks, 0)
     rejected = dict.fromkeys(tasks, 0)
-    frames_total = 0
     t_start = time.perf_counter()
-    ds = None
-    env = None
-    try:
-        create_kwargs: dict[str, Any] = {}
-        if cfg.dataset.image_mode == "video":
-            from lerobot.configs.video import RGBEncoderConfig
-
-            create_kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec=cfg.dataset.vcodec)
-            create_kwargs["streaming_encoding"] = cfg.dataset.streaming_encoding
-        ds = LeRobotDataset.create(
-            repo_id=cfg.dataset.repo_id,
-            fps=XMETAWORLD_FPS,
-            features=dataset_features(cfg, n_objects),
-            root=tmp,
-            robot_type="sawyer",
-            use_videos=cfg.dataset.image_mode == "video",
-            image_writer_threads=cfg.dataset.image_writer_threads if with_image else 0,
-            **create_kwargs,
-        )
+    features = dataset_features(cfg.obs, cfg.dataset.image_mode, n_objects, actions[tasks[0]])
+    writer = DatasetWriter(root, cfg.dataset, family.fps, features, family.robot_type, cfg.overwrite)
+    with writer:
         bar = tqdm(total=cfg.num_episodes * len(tasks), desc="episodes", unit="ep", disable=not cfg.progress)
         for task in tasks:
-            env = XMetaWorldEnv(
-                task,
-                obs=cfg.obs,
-                episode_length=cfg.episode_length or default_episode_length(task),
-                terminate_on_success=False,
-            )
-            policy = getattr(metaworld.policies, expert_policy_name(task))()
-            for attempt in range(cfg.attempts_per_task):
-                if kept[task] >= cfg.num_episodes:
-                    break
-                seed = cfg.seed + attempt
-                ok, frames = run_expert_episode(env, policy, seed, cfg.steps_after_success, with_image)
-                if not ok:
-                    rejected[task] += 1
-                    bar.set_postfix(task=task, rejected=sum(rejected.values()))
-                    continue
-                for frame in frames:
-                    ds.add_frame(frame)
-                ds.save_episode()
-                # episode_index counts the saved episodes of the whole dataset, in order.
-                episodes.append(
-                    {"episode_index": len(episodes), "task": task, "seed": seed, "frames": len(frames)}
-                )
-                kept[task] += 1
-                frames_total += len(frames)
-                bar.update(1)
-                bar.set_postfix(
-                    task=task,
-                    rejected=sum(rejected.values()),
-                    fps=f"{frames_total / (time.perf_counter() - t_start):.0f}",
-                )
-            env.close()
-            env = None
+            env = family.make_env(task, cfg.obs, cfg.episode_length or family.episode_length(task))
+            try:
+                for attempt in range(cfg.attempts_per_task):
+                    if kept[task] >= cfg.num_episodes:
+                        break
+                    seed = cfg.seed + attempt
+                    ok, frames = run_expert_episode(
+                        env, experts[task], seed, cfg.steps_after_success, with_image
+                    )
+                    if not ok:
+                        rejected[task] += 1
+                        bar.set_postfix(task=task, rejected=sum(rejected.values()))
+                        continue
+                    # episode_index counts the saved episodes of the whole dataset, in order.
+                    index = writer.add_episode(frames)
+                    episodes.append(
+                        {"episode_index": index, "task": task, "seed": seed, "frames": len(frames)}
+                    )
+                    kept[task] += 1
+                    bar.update(1)
+                    bar.set_postfix(
+                        task=task,
+                        rejected=sum(rejected.values()),
+                        fps=f"{writer.frames / (time.perf_counter() - t_start):.0f}",
+                    )
+            finally:
+                env.close()
             if kept[task] < cfg.num_episodes:
                 print(
                     f"WARNING: {task}: only {kept[task]}/{cfg.num_episodes} successful episodes in "
                     f"{cfg.attempts_per_task} attempts (raise --max_attempts)."
                 )
         bar.close()
-        if frames_total == 0:
+        if writer.frames == 0:
             raise RuntimeError("No successful expert episode: nothing to write.")
-        ds.finalize()
-        sidecar = {
-            "env_type": "x_metaworld",
-            "fps": XMETAWORLD_FPS,
-            "tasks": tasks,
-            "targets": {t: [str(s) for s in TASK_TARGETS[t]] for t in tasks},
-            # Resolved values: a config compares equal to any other that gives the same observations.
-            "obs": cfg.obs.to_dict(),
-            "obs_preset": cfg.obs.preset,
-            "seed": cfg.seed,
-            "steps_after_success": cfg.steps_after_success,
-            "episode_length": {t: cfg.episode_length or default_episode_length(t) for t in tasks},
-            "kept": kept,
-            "rejected": rejected,
-            # Per episode_index: XMetaWorldEnv(task).reset(seed=seed) reproduces its first frame, and
-            # the task's scripted expert from there the whole episode.
-            "episodes": episodes,
-        }
-        _write_json_atomic(tmp / SIDECAR, sidecar)
-        images = tmp / "images"
-        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
-            shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
-        _install(tmp, root, cfg.overwrite, token)
-        installed = True
-    except BaseException as e:
-        if env is not None:
-            with contextlib.suppress(Exception):
-                env.close()
-        if ds is not None and not installed:
-            # Finalize the half-written copy now, so its writer's __del__ cannot recreate files later.
-            with contextlib.suppress(Exception):
-                ds.finalize()
-        if not installed:
-            shutil.rmtree(tmp, ignore_errors=True)
-        if isinstance(e, KeyboardInterrupt):
-            if installed:
-                print(f"\nInterrupted after the new dataset was installed at {root}.")
-            else:
-                print(f"\nInterrupted: nothing was written to {root}; what was there before is unchanged.")
-        raise
+        writer.commit(
+            {
+                "env_type": family.env_type,
+                "fps": family.fps,
+                "tasks": tasks,
+                "targets": {t: [str(s) for s in family.targets(t)] for t in tasks},
+                # Resolved values: a config compares equal to any other that gives the same observations.
+                "obs": cfg.obs.to_dict(),
+                "obs_preset": cfg.obs.preset,
+                "seed": cfg.seed,
+                "steps_after_success": cfg.steps_after_success,
+                "episode_length": {t: cfg.episode_length or family.episode_length(t) for t in tasks},
+                "kept": kept,
+                "rejected": rejected,
+                # Per episode_index: the eval env of its task, reset(seed=seed), reproduces its first
+                # frame, and the task's scripted expert from there the whole episode.
+                "episodes": episodes,
+            }
+        )
     summary = RecordSummary(
-        root, kept, rejected, frames_total, time.perf_counter() - t_start, recovered=recovered
+        root, kept, rejected, writer.frames, time.perf_counter() - t_start, recovered=writer.recovered
     )
     if cfg.push_to_hub:
         push_dataset(cfg.dataset.repo_id, root, private=cfg.private)
@@ -595,6 +674,16 @@ def _record_cli(cfg: RecordConfig) -> RecordSummary:
     return summary
 
 
+def _env_from_argv(argv: list[str]) -> str:
+    """The value of ``--env`` on the command line (``--env=fetch`` or ``--env fetch``); default metaworld."""
+    for i, arg in enumerate(argv):
+        if arg.startswith("--env="):
+            return arg.split("=", 1)[1].strip()
+        if arg == "--env" and i + 1 < len(argv):
+            return argv[i + 1].strip()
+    return "metaworld"
+
+
 def main() -> None:
     """Console entry point ``lerobot-ximitator-record`` (``--help`` lists every option)."""
     import sys
@@ -602,9 +691,20 @@ def main() -> None:
     from draccus.utils import DraccusException
     from lerobot.configs import parser
 
-    cli = parser.wrap()(_record_cli)
     try:
-        cli()
+        env = _env_from_argv(sys.argv[1:])
+        config_class = RECORD_CONFIGS.get(env)
+        if config_class is None:
+            env_family(env)  # unknown env: says which exist
+            raise ValueError(
+                f"lerobot-ximitator-record has no expert for --env={env}. Adroit demos come from the D4RL "
+                "datasets: lerobot-ximitator-convert-minari --dataset_id=D4RL/door/expert-v2 ... (docs/envs.md)."
+            )
+
+        def run(cfg: config_class) -> RecordSummary:  # type: ignore[valid-type]
+            return _record_cli(cfg)
+
+        parser.wrap()(run)()
     except (FileExistsError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(1)

@@ -37,6 +37,7 @@ class RoboticsTask:
         episode_length: step cap (gymnasium-robotics' ``max_episode_steps``).
         success_key: key of the env's ``info`` that holds success.
         description: language description (the dataset ``task`` string).
+        arm_joints: Adroit: the arm joints actuated before the 24 hand joints (the first action entries).
     """
 
     family: str
@@ -47,6 +48,16 @@ class RoboticsTask:
     episode_length: int
     success_key: str
     description: str
+    arm_joints: tuple[str, ...] = ()
+
+    @property
+    def action_names(self) -> list[str]:
+        """Names of the action entries: Adroit the actuated joints, Fetch ``dx, dy, dz, gripper``."""
+        if self.family == "fetch":
+            return ["dx", "dy", "dz", "gripper"]
+        from lerobot_ximitator.envs.observation_config import ADROIT_HAND_JOINTS
+
+        return [*self.arm_joints, *ADROIT_HAND_JOINTS]
 
     @property
     def num_targets(self) -> int:
@@ -54,8 +65,13 @@ class RoboticsTask:
         return len(self.targets)
 
 
-def _adroit(name: str, env: str, targets: tuple[TargetSpec, ...], action_dim: int, text: str) -> RoboticsTask:
-    return RoboticsTask("adroit", name, f"AdroitHand{env}-v1", targets, action_dim, 200, "success", text)
+def _adroit(
+    name: str, env: str, targets: tuple[TargetSpec, ...], arm: tuple[str, ...], text: str
+) -> RoboticsTask:
+    # Actions: one per actuated joint, the arm's then the 24 of the hand.
+    return RoboticsTask(
+        "adroit", name, f"AdroitHand{env}-v1", targets, len(arm) + 24, 200, "success", text, arm
+    )
 
 
 def _fetch(name: str, env: str, text: str) -> RoboticsTask:
@@ -68,20 +84,28 @@ ROBOTICS_TASKS: dict[str, dict[str, RoboticsTask]] = {
     "adroit": {
         # The latch body carries the handle (site S_handle); it turns with the latch and swings with the door.
         "door": _adroit(
-            "door", "Door", (TargetSpec("body", "latch"),), 28, "Open the door by turning its latch"
+            "door",
+            "Door",
+            (TargetSpec("body", "latch"),),
+            ("ARTz", "ARRx", "ARRy", "ARRz"),
+            "Open the door by turning its latch",
         ),
         "hammer": _adroit(
             "hammer",
             "Hammer",
             (TargetSpec("body", "Object"), TargetSpec("body", "nail")),
-            26,
+            ("ARRx", "ARRy"),
             "Pick up the hammer and drive the nail into the board",
         ),
         "pen": _adroit(
-            "pen", "Pen", (TargetSpec("body", "Object"),), 24, "Rotate the pen to the target orientation"
+            "pen", "Pen", (TargetSpec("body", "Object"),), (), "Rotate the pen to the target orientation"
         ),
         "relocate": _adroit(
-            "relocate", "Relocate", (TargetSpec("body", "Object"),), 30, "Move the ball to the target"
+            "relocate",
+            "Relocate",
+            (TargetSpec("body", "Object"),),
+            ("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz"),
+            "Move the ball to the target",
         ),
     },
     "fetch": {

@@ -39,8 +39,9 @@ from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
 
 def make_robotics_sim(task: RoboticsTask) -> Any:
     """The raw (unwrapped) gymnasium-robotics env of ``task``: a ``MujocoEnv`` (Adroit) or ``MujocoFetchEnv``."""
-    # gymnasium_robotics prints a note about Adroit's v1 dense rewards at import; we use success only.
-    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+    # gymnasium_robotics prints (to stderr) a note about Adroit's v1 dense rewards at import; we use
+    # success only, so it is dropped. Exceptions still propagate.
+    with contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import gymnasium_robotics
 

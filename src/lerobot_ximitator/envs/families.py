@@ -1,0 +1,131 @@
+"""One face over the env families (MetaWorld, Adroit, Fetch) for the recorder and the Minari converter.
+
+Each :class:`EnvFamily` says, per task: how to make the eval env (the same class ``lerobot-eval`` makes),
+its scripted expert if there is one, its target frames, step cap, action names, and the dataset's fps and
+``robot_type``. Light to import: the simulators load when an env is made.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lerobot_ximitator.envs.observation_config import ObservationConfig
+from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, FAMILY_ROBOT, robotics_task, robotics_tasks
+from lerobot_ximitator.envs.tasks import (
+    TASK_TARGETS,
+    XMETAWORLD_FPS,
+    TargetSpec,
+    default_episode_length,
+    expert_policy_name,
+    flat_tasks,
+)
+
+
+class EnvFamily:
+    """The per-family facts the recorder and the converter need (see the module docstring)."""
+
+    name: str
+    env_type: str
+    fps: int
+    robot_type: str
+
+    def tasks(self, spec: str) -> list[str]:
+        """A task spec (a task or a comma-separated list; MetaWorld also groups) -> task names."""
+        raise NotImplementedError
+
+    def targets(self, task: str) -> tuple[TargetSpec, ...]:
+        """Frames of ``task`` whose poses form ``observation.object_pose``."""
+        raise NotImplementedError
+
+    def episode_length(self, task: str) -> int:
+        """Default step cap of ``task`` (the eval env's)."""
+        raise NotImplementedError
+
+    def action_names(self, task: str) -> list[str]:
+        """Names of the action entries (the dataset's ``action`` feature)."""
+        raise NotImplementedError
+
+    def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
+        """The eval env of ``task`` (``terminate_on_success=False``, for recording)."""
+        raise NotImplementedError
+
+    def make_expert(self, task: str) -> Any:
+        """A scripted expert with ``get_action(env.raw_obs)`` (and maybe ``reset()``); ValueError if none."""
+        raise NotImplementedError
+
+
+class MetaWorldFamily(EnvFamily):
+    name, env_type, fps, robot_type = "metaworld", "x_metaworld", XMETAWORLD_FPS, "sawyer"
+
+    def tasks(self, spec: str) -> list[str]:
+        return flat_tasks(spec)
+
+    def targets(self, task: str) -> tuple[TargetSpec, ...]:
+        return TASK_TARGETS[task]
+
+    def episode_length(self, task: str) -> int:
+        return default_episode_length(task)
+
+    def action_names(self, task: str) -> list[str]:
+        return ["dx", "dy", "dz", "gripper"]
+
+    def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
+        from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
+
+        return XMetaWorldEnv(task, obs=obs, episode_length=episode_length, terminate_on_success=False)
+
+    def make_expert(self, task: str) -> Any:
+        import metaworld.policies
+
+        return getattr(metaworld.policies, expert_policy_name(task))()
+
+
+class RoboticsFamily(EnvFamily):
+    """Adroit or Fetch (gymnasium-robotics)."""
+
+    def __init__(self, name: str) -> None:
+        self.name, self.env_type = name, f"x_{name}"
+        self.fps, self.robot_type = FAMILY_FPS[name], FAMILY_ROBOT[name]
+
+    def tasks(self, spec: str) -> list[str]:
+        return [t.name for t in robotics_tasks(self.name, spec)]
+
+    def targets(self, task: str) -> tuple[TargetSpec, ...]:
+        return robotics_task(self.name, task).targets
+
+    def episode_length(self, task: str) -> int:
+        return robotics_task(self.name, task).episode_length
+
+    def action_names(self, task: str) -> list[str]:
+        return robotics_task(self.name, task).action_names
+
+    def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
+        from lerobot_ximitator.envs.x_robotics import XRoboticsEnv
+
+        return XRoboticsEnv(
+            robotics_task(self.name, task), obs=obs, episode_length=episode_length, terminate_on_success=False
+        )
+
+    def make_expert(self, task: str) -> Any:
+        if self.name == "fetch":
+            from lerobot_ximitator.envs.fetch_expert import fetch_expert
+
+            return fetch_expert(robotics_task("fetch", task).name)
+        raise ValueError(
+            "There is no scripted Adroit expert: convert the standard D4RL demonstrations instead, "
+            "`lerobot-ximitator-convert-minari --dataset_id=D4RL/door/expert-v2 ...` (see docs/envs.md)."
+        )
+
+
+ENV_FAMILIES: dict[str, EnvFamily] = {
+    "metaworld": MetaWorldFamily(),
+    "adroit": RoboticsFamily("adroit"),
+    "fetch": RoboticsFamily("fetch"),
+}
+
+
+def env_family(name: str) -> EnvFamily:
+    """The :class:`EnvFamily` called ``name``; ValueError naming the choices otherwise."""
+    if name not in ENV_FAMILIES:
+        raise ValueError(f"Unknown env {name!r}; choose one of {list(ENV_FAMILIES)} (e.g. --env=fetch)")
+    return ENV_FAMILIES[name]

@@ -7,7 +7,7 @@ batch size, evaluation episodes, device. For every (task, variant, seed) cell th
 
 1. records the demos once per (task, seed) (``lerobot-ximitator-record --seed=<seed>``),
 2. trains with the stock ``lerobot-train --policy.type=... --seed=<seed>``,
-3. evaluates with the stock ``lerobot-eval --env.type=x_metaworld`` (the same env seeds for every
+3. evaluates with the stock ``lerobot-eval --env.type=x_metaworld`` (or ``x_fetch``) (the same env seeds for every
    variant and seed: ``eval_seed``),
 
 and writes ``<cell>/result.json`` last, atomically: a cell with it is done and skipped on a re-run;
@@ -69,7 +69,9 @@ class ReproduceConfig:
 
     Args:
         name: the protocol's name (results go to ``output_dir``, default ``outputs/reproduce/<name>``).
-        tasks: MetaWorld tasks (``x_metaworld`` names, e.g. "door-open-v3").
+        env: the env family, ``metaworld`` or ``fetch``: demos from ``lerobot-ximitator-record --env=<env>``,
+            evaluation in ``--env.type=x_<env>``.
+        tasks: tasks of that env (``x_metaworld`` names such as "door-open-v3"; ``x_fetch``: "push").
         variants: the rows to compare.
         seeds: training seeds; each (task, seed) gets its own demos (recorded with that seed).
         demos: expert demos per task.
@@ -89,6 +91,7 @@ class ReproduceConfig:
     """
 
     name: str = "custom"
+    env: str = "metaworld"
     tasks: list[str] = field(default_factory=lambda: ["reach-v3"])
     variants: list[VariantSpec] = field(default_factory=list)
     seeds: list[int] = field(default_factory=lambda: [0])
@@ -117,6 +120,9 @@ class ReproduceConfig:
             raise ValueError("a protocol needs at least one task and one seed")
         if self.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {self.jobs}")
+        from lerobot_ximitator.envs.families import env_family
+
+        env_family(self.env).tasks(",".join(self.tasks))  # unknown env or task: a clear error now
         if self.output_dir is None:
             self.output_dir = f"outputs/reproduce/{self.name}"
 
@@ -205,7 +211,7 @@ class Runner:
         if (root / "meta" / "info.json").is_file():
             return root
         self.say(None, f"recording {self.cfg.demos} demos of {task} (seed {seed})")
-        self._run([str(BIN / "lerobot-ximitator-record"), f"--task={task}", f"--num_episodes={self.cfg.demos}",
+        self._run([str(BIN / "lerobot-ximitator-record"), f"--env={self.cfg.env}", f"--task={task}", f"--num_episodes={self.cfg.demos}",
                    f"--seed={seed}", f"--dataset.repo_id=local/{task}_seed{seed}", f"--dataset.root={root}",
                    f"--dataset.image_mode={self.cfg.image_mode}", "--progress=false", "--overwrite=true",
                    *self.cfg.obs_args], self.out / "data" / f"{task}_seed{seed}.log")  # fmt: skip
@@ -232,7 +238,7 @@ class Runner:
         evaluation = cell_dir / "eval"
         env_obs = [a.replace("--obs.", "--env.obs.", 1) for a in cfg.obs_args]
         self._run([str(BIN / "lerobot-eval"), f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
-                   f"--policy.device={cfg.device}", "--env.type=x_metaworld", f"--env.task={cell.task}", *env_obs,
+                   f"--policy.device={cfg.device}", f"--env.type=x_{cfg.env}", f"--env.task={cell.task}", *env_obs,
                    f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
                    f"--seed={cfg.eval_seed}", f"--output_dir={evaluation}", *cfg.eval_args],
                   cell_dir / "eval.log")  # fmt: skip

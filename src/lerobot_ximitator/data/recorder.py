@@ -292,12 +292,13 @@ def run_expert_episode(
 # --------------------------------------------------------------------------------------
 
 
-def _resolve_root(cfg: RecordConfig) -> Path:
-    if cfg.dataset.root is not None:
-        return Path(cfg.dataset.root).expanduser().absolute()
+def _resolve_root(dataset: RecordDatasetConfig) -> Path:
+    """The dataset folder: ``dataset.root``, or ``$HF_LEROBOT_HOME/<repo_id>``."""
+    if dataset.root is not None:
+        return Path(dataset.root).expanduser().absolute()
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
-    return (Path(HF_LEROBOT_HOME) / cfg.dataset.repo_id).absolute()
+    return (Path(HF_LEROBOT_HOME) / dataset.repo_id).absolute()
 
 
 def _check_root(root: Path, overwrite: bool) -> None:
@@ -590,7 +591,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
         raise ValueError(f"All tasks of one dataset must have the same actions; got {actions}")
     experts = {t: family.make_expert(t) for t in tasks}  # before any file is touched: raises if none
     n_objects = next(iter(counts.values()))
-    root = _resolve_root(cfg)
+    root = _resolve_root(cfg.dataset)
     with_image = cfg.dataset.image_mode != "none"
     episodes: list[dict[str, Any]] = []
     kept = dict.fromkeys(tasks, 0)

@@ -147,6 +147,10 @@ class XRoboticsEnv(gym.Env):
         self._last_pose = full.pop("object_pose")
         return full
 
+    def raw_obs_now(self) -> Any:
+        """The gymnasium-robotics env's own observation of its current state (``_get_obs()``)."""
+        return self.sim._get_obs()
+
     @property
     def object_pose(self) -> np.ndarray | None:
         """Ground-truth target poses (9n,) of the last observation."""

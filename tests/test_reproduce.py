@@ -32,9 +32,13 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
     paper = parse_config(["--protocol=paper_metaworld"])
     assert len(paper.tasks) == 10 and len(paper.seeds) == 3 and paper.eval_episodes == 300
     modes = {a for v in paper.variants for a in v.args}
-    assert {f"--policy.interaction.mode={m}" for m in ("sep_aux", "uni_aux", "hybrid", "mba_cascade")} <= modes
+    assert {
+        f"--policy.interaction.mode={m}" for m in ("sep_aux", "uni_aux", "hybrid", "mba_cascade")
+    } <= modes
     sweep = parse_config(["--protocol=n_sweep"])
-    assert [a for v in sweep.variants for a in v.args] == [f"--policy.interaction.n_cond_steps={n}" for n in (4, 8, 16)]
+    assert [a for v in sweep.variants for a in v.args] == [
+        f"--policy.interaction.n_cond_steps={n}" for n in (4, 8, 16)
+    ]
 
 
 def test_an_unknown_protocol_names_the_shipped_ones():

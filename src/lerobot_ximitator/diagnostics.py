@@ -101,7 +101,7 @@ def _info_pose(info: dict, num_envs: int) -> np.ndarray:
     if GT_POSE_KEY not in info:
         raise KeyError(
             f"the env's info has no '{GT_POSE_KEY}': pose diagnostics need the ground truth, which the "
-            "x_metaworld env provides (--env.type=x_metaworld)"
+            "this package's envs provide (--env.type=x_metaworld, x_adroit or x_fetch)"
         )
     return np.asarray(info[GT_POSE_KEY], dtype=np.float32).reshape(num_envs, -1)
 

@@ -183,7 +183,8 @@ def replay_episode(env: Any, episode: Any, seed: int | None, cfg: ConvertConfig,
     in ``state`` mode one step from the restored state t (so it tests that the states, actions and this
     env's dynamics agree), in ``actions`` mode along the whole replay (so it also catches drift). Not at
     the restored state itself: MuJoCo envs read site positions that lag qpos by one integration step, so
-    an observation is not a function of the state it is stored with.
+    an observation is not a function of the state it is stored with (the first one, made by a reset, is:
+    it is checked too).
     """
     actions = np.asarray(episode.actions, dtype=np.float32)
     observations = np.asarray(episode.observations)
@@ -204,10 +205,13 @@ def replay_episode(env: Any, episode: Any, seed: int | None, cfg: ConvertConfig,
             "it cannot be replayed from its start."
         )
     env.reset(seed=None if seed is None else int(seed))  # makes the simulator; with a seed, the start
-    if mode == "actions" and states is not None:
+    if states is not None:
         env.sim.set_env_state(_state_at(states, 0))
+    if cfg.check_observations:
+        how = "restoring its first state" if states is not None else f"reset(seed={seed})"
+        _check(observations[0], env.raw_obs_now(), cfg.atol, episode.id, 0, how)
     for t in range(len(actions)):
-        if mode == "state":
+        if mode == "state" and t > 0:
             env.sim.set_env_state(_state_at(states, t))
         obs = env.observe()
         frames.append(_frame(obs, env.object_pose, actions[t], env.task_description, with_image))

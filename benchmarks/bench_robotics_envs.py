@@ -1,0 +1,137 @@
+"""Time the Adroit and Fetch envs (x_adroit, x_fetch) and the Fetch recorder, next to MetaWorld.
+
+Run (CPU, headless)::
+
+    MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_robotics_envs.py --n=200 \\
+        --out=benchmarks/results/robotics_envs.txt
+
+Per task (milliseconds, median over ``--n`` calls after a warm-up, one env, observation preset of its
+family, 512 points, no extra cameras): the simulator's own ``step`` without any observation, the
+observation builder's ``build()`` split into ``render`` (one RGB+depth pass), ``points`` (unprojection
+and crop), ``fps`` (farthest point sampling) and ``total``, and ``XRoboticsEnv.step`` (simulator step +
+observation). MetaWorld ``reach-v3`` (``x_metaworld``, preset ``default``) is timed the same way in the
+same run, so the ratios are comparable on a noisy machine. Then ``lerobot-ximitator-record --env=fetch``
+(Python API, ``--record_episodes`` episodes per task, images off and video) into a temporary folder:
+kept frames per wall-clock second, including rejected attempts, dataset writing and finalize.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+
+from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS  # noqa: E402
+from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv  # noqa: E402
+from lerobot_ximitator.envs.x_robotics import XRoboticsEnv  # noqa: E402
+
+
+def _median_ms(fn, n: int) -> float:
+    for _ in range(5):
+        fn()
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def time_env(label: str, env, n: int) -> str:
+    """One line: sim step, build() parts, env step (ms)."""
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    low = 0.2 * np.ones(env.action_space.shape, np.float32)
+    action = lambda: rng.uniform(-low, low).astype(np.float32)  # noqa: E731 (small moves: stay in view)
+    sim = env.sim if hasattr(env, "sim") else env.mw_env
+    sim_step = _median_ms(lambda: sim.step(action()), n)
+    env.reset(seed=0)
+    parts = {k: [] for k in ("render", "points", "fps", "total")}
+    for i in range(n + 5):
+        env.builder.build()
+        if i >= 5:
+            for k in parts:
+                parts[k].append(env.builder.timings_ms[k])
+    env_step = _median_ms(lambda: env.step(action()), n)
+    med = {k: float(np.median(v)) for k, v in parts.items()}
+    return (
+        f"{label:<22} {sim_step:8.2f} {med['render']:8.2f} {med['points']:8.2f} {med['fps']:8.2f} "
+        f"{med['total']:8.2f} {env_step:8.2f}"
+    )
+
+
+def time_recorder(task: str, episodes: int, image_mode: str) -> str:
+    from lerobot_ximitator.data.recorder import FetchRecordConfig, RecordDatasetConfig, record
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = FetchRecordConfig(
+            task=task,
+            num_episodes=episodes,
+            seed=0,
+            progress=False,
+            dataset=RecordDatasetConfig(
+                repo_id="local/bench", root=str(Path(tmp) / "ds"), image_mode=image_mode
+            ),
+        )
+        s = record(cfg)
+    return (
+        f"record --env=fetch --task={task:<15} image_mode={image_mode:<6} kept {sum(s.kept.values())} "
+        f"rejected {sum(s.rejected.values())}: {s.frames} frames in {s.wall_s:6.1f} s = {s.frames_per_s:6.1f} frames/s"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=200, help="calls per measurement")
+    ap.add_argument(
+        "--record_episodes", type=int, default=20, help="Fetch recorder: episodes per task (0: skip)"
+    )
+    ap.add_argument("--out", default=None, help="also write the report to this file")
+    args = ap.parse_args()
+    lines: list[str] = []
+
+    def emit(line: str) -> None:
+        print(line, flush=True)
+        lines.append(line)
+
+    emit(f"# {Path(__file__).name}, {datetime.now().isoformat(timespec='seconds')}")
+    emit(f"# command: MUJOCO_GL=egl HF_HUB_OFFLINE=1 python {shlex.join(sys.argv)}")
+    emit(
+        f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()}"
+    )
+    emit("# ms, median of n calls; 128x128 render, 512 points, each family's preset")
+    emit(
+        f"{'env / task':<22} {'sim_step':>8} {'render':>8} {'points':>8} {'fps':>8} {'build':>8} {'env_step':>8}"
+    )
+    env = XMetaWorldEnv("reach-v3", obs=ObservationConfig())
+    emit(time_env("x_metaworld reach-v3", env, args.n))
+    env.close()
+    for family, table in ROBOTICS_TASKS.items():
+        for name, task in table.items():
+            env = XRoboticsEnv(task, obs=ObservationConfig(preset=family))
+            emit(time_env(f"x_{family} {name}", env, args.n))
+            env.close()
+    if args.record_episodes:
+        emit("")
+        for task in ROBOTICS_TASKS["fetch"]:
+            for mode in ("none", "video"):
+                emit(time_recorder(task, args.record_episodes, mode))
+    emit(f"# load at the end {os.getloadavg()}")
+    if args.out:
+        Path(args.out).write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -227,3 +227,14 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     assert proc.returncode == 0, proc.stderr[-4000:]
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2 and len(info["per_task"][0]["metrics"]["successes"]) == 2
+    # the pose diagnostics read the true latch pose from x_adroit's info
+    pose = tmp_path / "pose"
+    proc = subprocess.run(
+        [str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={ckpt}", "--policy.device=cpu",
+         "--env.type=x_adroit", "--env.task=door", "--env.episode_length=12", "--env.obs.num_points=64",
+         "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={pose}"],
+        env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    errors = json.loads((pose / "pose_errors.json").read_text())["summary"]
+    assert errors["n_episodes"] == 2 and errors["mean_translation_error_cm"] > 0

@@ -226,9 +226,18 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
     )
     env = sidecar.get("env_type", "x_metaworld")
     flags = " ".join(env_obs_flags(sidecar)) if sidecar else ""
+    source = sidecar.get("source") or {}
+    origin = (
+        f"converted with `lerobot-ximitator-convert-minari` from the Minari dataset `{source['minari_dataset']}` "
+        f"(replayed in {env}, every frame rendered there; "
+        + ("successful episodes only" if source.get("success_only") else "every episode")
+        + ")"
+        if source.get("minari_dataset")
+        else f"recorded with `lerobot-ximitator-record` from scripted {env} experts (successful episodes only)"
+    )
     description = (
-        f"Expert demonstrations for X-Imitator policies, recorded with `lerobot-ximitator-record` from scripted {env} experts "
-        f"(successful episodes only). Tasks: {', '.join(tasks) or 'see meta/info.json'}.\n\n"
+        f"Expert demonstrations for X-Imitator policies, {origin}. "
+        f"Tasks: {', '.join(tasks) or 'see meta/info.json'}.\n\n"
         f"Besides LeRobot's usual features it holds `observation.point_cloud` ((P, 3) xyz or (P, 6) xyz + rgb, "
         f"world frame, metres) and `observation.object_pose`: per target object 9 values `[tx, ty, tz, R00, "
         f"R10, R20, R01, R11, R21]` (translation, then the first two columns of the rotation matrix), world "

@@ -55,8 +55,7 @@ def time_env(label: str, env, n: int) -> str:
     rng = np.random.default_rng(0)
     low = 0.2 * np.ones(env.action_space.shape, np.float32)
     action = lambda: rng.uniform(-low, low).astype(np.float32)  # noqa: E731 (small moves: stay in view)
-    sim = env.sim if hasattr(env, "sim") else env.mw_env
-    sim_step = _median_ms(lambda: sim.step(action()), n)
+    sim_step = _median_ms(lambda: env.sim.step(action()), n)
     env.reset(seed=0)
     parts = {k: [] for k in ("render", "points", "fps", "total")}
     for i in range(n + 5):

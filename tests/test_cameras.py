@@ -133,15 +133,11 @@ def test_space_and_dataset_features():
     assert space["corner"].shape == (32, 48, 3) and space["corner"].dtype == np.uint8
     assert observation_space_for(ObservationConfig())["pixels"].shape == (128, 128, 3)
     for mode in ("video", "image"):
-        cfg = RecordConfig(obs=o, dataset=RecordDatasetConfig(image_mode=mode))
-        feats = dataset_features(cfg, 1)
+        feats = dataset_features(o, mode, 1)
         images = {k: v for k, v in feats.items() if k.startswith("observation.image")}
         assert list(images) == [f"{OBS_IMAGES}.gripperPOV", f"{OBS_IMAGES}.corner"]
         assert all(v["dtype"] == mode and tuple(v["shape"]) == (32, 48, 3) for v in images.values())
-    assert not any(
-        "image" in k
-        for k in dataset_features(RecordConfig(obs=o, dataset=RecordDatasetConfig(image_mode="none")), 1)
-    )
+    assert not any("image" in k for k in dataset_features(o, "none", 1))
 
 
 # --------------------------------------------------------------------------------------

@@ -48,23 +48,31 @@ def test_an_unknown_protocol_names_the_shipped_ones():
 
 def test_the_table_is_mean_and_std_over_seeds_with_the_papers_number():
     cfg = ReproduceConfig(
-        name="t", tasks=["a", "b"], seeds=[0, 1],
+        name="t", tasks=["reach-v3", "push-v3"], seeds=[0, 1],
         variants=[VariantSpec("x", "x_dp3", paper=62.15), VariantSpec("y", "dp3")],
     )  # fmt: skip
     rows = [
-        {"task": "a", "variant": "x", "seed": 0, "success": 0.5},
-        {"task": "a", "variant": "x", "seed": 1, "success": 0.7},
-        {"task": "b", "variant": "x", "seed": 0, "success": 0.1},
-        {"task": "b", "variant": "x", "seed": 1, "success": 0.3},
-        {"task": "a", "variant": "y", "seed": 0, "success": 0.2},
+        {"task": "reach-v3", "variant": "x", "seed": 0, "success": 0.5},
+        {"task": "reach-v3", "variant": "x", "seed": 1, "success": 0.7},
+        {"task": "push-v3", "variant": "x", "seed": 0, "success": 0.1},
+        {"task": "push-v3", "variant": "x", "seed": 1, "success": 0.3},
+        {"task": "reach-v3", "variant": "y", "seed": 0, "success": 0.2},
     ]
     table = markdown_table(rows, cfg)
     x_row = next(line for line in table.splitlines() if line.startswith("| x |"))
-    # a: 60 +- 10; b: 20 +- 10; average: seed means 30 and 50 -> 40 +- 10
+    # reach: 60 +- 10; push: 20 +- 10; average: seed means 30 and 50 -> 40 +- 10
     assert x_row == "| x | 60.0 +- 10.0 (n=2) | 20.0 +- 10.0 (n=2) | 40.0 +- 10.0 (n=2) | 62.1 |"
     y_row = next(line for line in table.splitlines() if line.startswith("| y |"))
     assert y_row == "| y | 20.0 +- 0.0 (n=1) | - | 20.0 +- 0.0 (n=1) | - |"
     assert "5 of 8 cells done" in table
+
+
+def test_unknown_env_or_task_is_a_clear_error():
+    with pytest.raises(ValueError, match="not supported by x_metaworld"):
+        ReproduceConfig(tasks=["push"], variants=[VariantSpec("x", "x_dp3")])
+    with pytest.raises(ValueError, match="not an x_fetch task"):
+        ReproduceConfig(env="fetch", tasks=["reach-v3"], variants=[VariantSpec("x", "x_dp3")])
+    assert ReproduceConfig(env="fetch", tasks=["push"], variants=[VariantSpec("x", "x_dp3")]).env == "fetch"
 
 
 def _reproduce(out: Path) -> subprocess.CompletedProcess:

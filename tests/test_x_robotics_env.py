@@ -14,8 +14,8 @@ import pytest
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_ximitator.envs.observation_config import ADROIT_HAND_JOINTS, ENV_CAMERAS, ObservationConfig
+from lerobot_ximitator.envs.point_cloud_env import OBSERVATION_KEYS
 from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS, robotics_task
-from lerobot_ximitator.envs.x_metaworld import OBSERVATION_KEYS
 from lerobot_ximitator.envs.x_robotics import XRoboticsEnv
 from lerobot_ximitator.pose import pose9d_from_matrix_np
 

@@ -38,7 +38,6 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import contextlib  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -52,6 +51,7 @@ from lerobot_ximitator.data.recorder import (  # noqa: E402
     _frame,
     dataset_features,
     push_dataset,
+    run_cli,
 )
 from lerobot_ximitator.envs.families import env_family  # noqa: E402
 from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS, RoboticsTask, robotics_task  # noqa: E402
@@ -323,20 +323,9 @@ def _convert_cli(cfg: ConvertConfig) -> ConvertSummary:
 
 def main() -> None:
     """Console entry point ``lerobot-ximitator-convert-minari`` (``--help`` lists every option)."""
-    from draccus.utils import DraccusException
     from lerobot.configs import parser
 
-    try:
-        parser.wrap()(_convert_cli)()
-    except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(1)
-    except DraccusException as e:
-        cause = e.__cause__ if isinstance(e.__cause__, ValueError) else e
-        print(f"error: {cause}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        sys.exit(130)
+    run_cli(parser.wrap()(_convert_cli))
 
 
 if __name__ == "__main__":

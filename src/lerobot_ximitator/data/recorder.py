@@ -1,19 +1,20 @@
 """``lerobot-ximitator-record``: record scripted-expert demos (MetaWorld, Fetch) as a LeRobotDataset v3.
 
-Every frame goes through the same env and observation builder as ``--env.type=x_metaworld``
-(:class:`~lerobot_ximitator.envs.x_metaworld.XMetaWorldEnv`), so a policy trained on the recording sees
-the same point clouds, images and states at evaluation time. Features:
+Every frame goes through the same env and observation builder as ``--env.type=x_metaworld`` (or, with
+``--env=fetch``, ``--env.type=x_fetch``; :mod:`lerobot_ximitator.envs.families`), so a policy trained on
+the recording sees the same point clouds, images and states at evaluation time. Features:
 
 * ``observation.point_cloud``  float32 (P, 3) xyz or (P, 6) xyz+rgb, world frame
-* ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp_fingers / hand_fingers, 4-d hand_gripper)
+* ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp_fingers / hand_fingers, 4-d hand_gripper;
+  Fetch: 5-d fetch_gripper)
 * ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``); with
   ``--obs.cameras=[corner2,gripperPOV]`` instead one ``observation.images.<camera>`` per listed camera
 * ``observation.object_pose``  float32 (9n,) ground-truth target poses, names from ``pose_feature_names``
-* ``action``                   float32 (4,)  the (clipped) command sent at this frame
+* ``action``                   float32 (A,)  the (clipped) command sent at this frame (MetaWorld, Fetch: 4)
 * ``task``                     the task's language description
 
 ``observation.*[t]`` is the state before ``action[t]`` is applied. Only successful episodes are kept
-(MetaWorld ``info["success"]`` at any step); an episode stops ``--steps_after_success`` steps after its
+(the env's success at any step); an episode stops ``--steps_after_success`` steps after its
 first success or at the step cap. Attempt ``k`` of a task is reset with seed ``--seed + k`` (attempts
 that fail consume their seed), so a recording is a function of its arguments; the sidecar
 ``meta/x_metaworld.json`` lists, per kept ``episode_index``, its task and reset seed (``"episodes"``).
@@ -32,6 +33,9 @@ Example::
         --dataset.repo_id=local/mw_assembly --dataset.root=data/mw_assembly
     lerobot-ximitator-record --task=reach-v3 --obs.preset=dp3 ...   # DP3's camera, crop and state
     lerobot-ximitator-record --task=reach-v3 --obs.cameras='[corner2,gripperPOV]' ...  # two RGB views
+    lerobot-ximitator-record --env=fetch --task=push ...   # Fetch's scripted expert, preset fetch
+
+Adroit has no scripted expert here: its demos come from ``lerobot-ximitator-convert-minari`` (D4RL).
 """
 
 import os
@@ -685,14 +689,35 @@ def _env_from_argv(argv: list[str]) -> str:
     return "metaworld"
 
 
+def run_cli(entry: Any) -> None:
+    """Run a draccus entry point (``parser.wrap()(fn)``) with our exit codes: a clear one-line error and
+    exit 1 for bad input (missing files, bad values, failed runs), 2 for unparsable arguments, 130 on
+    Ctrl-C. Shared by the recorder and the Minari converter."""
+    import sys
+
+    from draccus.utils import DraccusException
+
+    try:
+        entry()
+    except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except DraccusException as e:
+        # draccus wraps our configs' ValueErrors ("Couldn't instantiate class ..."): show the reason.
+        cause = e.__cause__ if isinstance(e.__cause__, ValueError) else e
+        print(f"error: {cause}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
 def main() -> None:
     """Console entry point ``lerobot-ximitator-record`` (``--help`` lists every option)."""
     import sys
 
-    from draccus.utils import DraccusException
     from lerobot.configs import parser
 
-    try:
+    def entry() -> None:
         env = _env_from_argv(sys.argv[1:])
         config_class = RECORD_CONFIGS.get(env)
         if config_class is None:
@@ -706,16 +731,8 @@ def main() -> None:
             return _record_cli(cfg)
 
         parser.wrap()(run)()
-    except (FileExistsError, ValueError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(1)
-    except DraccusException as e:
-        # draccus wraps our configs' ValueErrors ("Couldn't instantiate class ..."): show the reason.
-        cause = e.__cause__ if isinstance(e.__cause__, ValueError) else e
-        print(f"error: {cause}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        sys.exit(130)
+
+    run_cli(entry)
 
 
 if __name__ == "__main__":

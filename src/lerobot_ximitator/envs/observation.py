@@ -353,34 +353,32 @@ class Scene:
     flipped_cameras: frozenset[str] = frozenset()
 
 
-def _site(model: Any, name: str, scene: str) -> int:
-    idx = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name))
+def _named_id(model: Any, kind: str, name: str, scene: str) -> int:
+    """Id of the ``kind`` ("site", "body", "joint") called ``name``; RuntimeError if the model lacks it."""
+    obj = {
+        "site": mujoco.mjtObj.mjOBJ_SITE,
+        "body": mujoco.mjtObj.mjOBJ_BODY,
+        "joint": mujoco.mjtObj.mjOBJ_JOINT,
+    }
+    idx = int(mujoco.mj_name2id(model, obj[kind], name))
     if idx < 0:
         raise RuntimeError(
-            f"Site {name!r}, which the observation state reads, is not in the model of {scene}"
+            f"{kind.capitalize()} {name!r}, which the observation state reads, is not in the model of {scene}"
         )
     return idx
+
+
+def _site(model: Any, name: str, scene: str) -> int:
+    return _named_id(model, "site", name, scene)
 
 
 def _body(model: Any, name: str, scene: str) -> int:
-    idx = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name))
-    if idx < 0:
-        raise RuntimeError(
-            f"Body {name!r}, which the observation state reads, is not in the model of {scene}"
-        )
-    return idx
+    return _named_id(model, "body", name, scene)
 
 
 def _qpos_addresses(model: Any, joints: tuple[str, ...] | list[str], scene: str) -> np.ndarray:
-    out = []
-    for name in joints:
-        jid = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name))
-        if jid < 0:
-            raise RuntimeError(
-                f"Joint {name!r}, which the observation state reads, is not in the model of {scene}"
-            )
-        out.append(int(model.jnt_qposadr[jid]))
-    return np.asarray(out, dtype=np.int64)
+    ids = [_named_id(model, "joint", name, scene) for name in joints]
+    return np.asarray([int(model.jnt_qposadr[j]) for j in ids], dtype=np.int64)
 
 
 def state_reader(model: Any, state: str, scene: str = "this env") -> Callable[[Any], np.ndarray]:

@@ -21,43 +21,17 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_IMAGES, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
+from lerobot_ximitator.envs.env_config import PointCloudEnvConfigMixin, set_observation_features
 from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, resolve_tasks
 from lerobot_ximitator.features import POINT_CLOUD
 
 
-def set_observation_features(
-    features: dict[str, PolicyFeature], features_map: dict[str, str], obs: ObservationConfig
-) -> None:
-    """Fill an EnvConfig's ``features`` / ``features_map`` with the observation of ``obs`` (in place).
-
-    ``agent_pos`` -> ``observation.state``, ``point_cloud`` -> ``observation.point_cloud``, and one image
-    (``pixels`` -> ``observation.image``) or one per camera (``pixels/<cam>`` -> ``observation.images.<cam>``,
-    LeRobot's names for a dict of images). Image keys of other settings are dropped first (a config
-    reloaded from JSON brings the ones it was saved with). Shared by every env type of this package.
-    """
-    features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.state_dim,))
-    image = PolicyFeature(type=FeatureType.VISUAL, shape=(obs.image_height, obs.image_width, 3))
-    images = (
-        {f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in obs.cameras}
-        if obs.cameras
-        else {"pixels": OBS_IMAGE}
-    )
-    for table in (features, features_map):
-        for key in [k for k in table if (k == "pixels" or k.startswith("pixels/")) and k not in images]:
-            del table[key]
-    for key, policy_key in images.items():
-        features[key] = image
-        features_map[key] = policy_key
-    # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
-    features["point_cloud"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.num_points, obs.point_dim))
-
-
 @EnvConfig.register_subclass("x_metaworld")
 @dataclass
-class XMetaWorldEnvConfig(EnvConfig):
+class XMetaWorldEnvConfig(PointCloudEnvConfigMixin, EnvConfig):
     """MetaWorld v3 with point clouds and ground-truth object poses (in ``info`` only).
 
     Attributes:
@@ -108,27 +82,6 @@ class XMetaWorldEnvConfig(EnvConfig):
                 f"--env.type=x_{self.obs.env_family}."
             )
         set_observation_features(self.features, self.features_map, self.obs)
-
-    @property
-    def gym_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :class:`~lerobot_ximitator.envs.x_metaworld.XMetaWorldEnv` (besides task)."""
-        return {
-            "obs": self.obs,
-            "episode_length": self.episode_length,
-            "terminate_on_success": self.terminate_on_success,
-        }
-
-    def get_env_processors(self):
-        """Env pre-processor that announces ``obs`` in each transition's ``info``, so a policy trained on
-        differently made observations fails clearly (:mod:`lerobot_ximitator.observation_settings`)."""
-        from lerobot.processor import PolicyProcessorPipeline
-
-        from lerobot_ximitator.observation_settings import ObservationSettingsInfoStep
-
-        return (
-            PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),
-            PolicyProcessorPipeline(steps=[]),
-        )
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
         """``{group: {task_id: VectorEnv of n_envs}}`` as ``lerobot.envs.factory.make_env`` returns."""

@@ -32,8 +32,8 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.point_cloud_env import PointCloudEnv, observation_space_for  # noqa: E402
 from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, RoboticsTask, robotics_tasks  # noqa: E402
-from lerobot_ximitator.envs.x_metaworld import observation_space_for  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
 
 
@@ -75,8 +75,8 @@ def robotics_scene(sim: Any, task: RoboticsTask):
     return Scene(sim.model, sim.data, f"x_adroit {task.name}", task.targets)
 
 
-class XRoboticsEnv(gym.Env):
-    """One Adroit or Fetch task with the shared observation builder.
+class XRoboticsEnv(PointCloudEnv):
+    """One Adroit or Fetch task with the shared observation builder (:class:`~.point_cloud_env.PointCloudEnv`).
 
     Args:
         task: the task's table entry (:func:`~.robotics_tasks.robotics_task`).
@@ -88,10 +88,9 @@ class XRoboticsEnv(gym.Env):
 
     Attributes used by ``lerobot-eval``: ``task``, ``task_description``, ``_max_episode_steps``,
     ``metadata["render_fps"]``. Used by the recorder and the converter: ``raw_obs`` (the env's own
-    observation, the scripted experts' input), ``sim`` (the gymnasium-robotics env) and ``builder``.
+    observation, the scripted experts' input), ``sim`` (the gymnasium-robotics env), ``builder`` and
+    ``spec_entry`` (the table entry).
     """
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(
         self,
@@ -101,113 +100,37 @@ class XRoboticsEnv(gym.Env):
         terminate_on_success: bool = True,
         render_mode: str = "rgb_array",
     ) -> None:
-        super().__init__()
-        if render_mode != "rgb_array":
-            raise ValueError(f"x_{task.family} supports render_mode='rgb_array' only, got {render_mode!r}")
         self.spec_entry = task
-        self.task = task.name
-        self.task_description = task.description
-        self.obs_config = obs or ObservationConfig(preset=task.family)
-        self.obs_config.validate()
-        if self.obs_config.env_family != task.family:
-            raise ValueError(
-                f"Observation state {self.obs_config.state!r} is for {self.obs_config.env_family}, not "
-                f"{task.family}: use --env.obs.preset={task.family} (or its state)."
-            )
-        self.metadata = {**self.metadata, "render_fps": FAMILY_FPS[task.family]}
-        self._max_episode_steps = int(episode_length or task.episode_length)
-        if self._max_episode_steps < 1:
-            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
-        self.terminate_on_success = terminate_on_success
-        self.render_mode = render_mode
-        self.pose_dim = POSE_DIM * task.num_targets
-        self.observation_space = observation_space_for(self.obs_config)
-        self.action_space = spaces.Box(-1.0, 1.0, (task.action_dim,), dtype=np.float32)
+        super().__init__(
+            task=task.name,
+            task_description=task.description,
+            family=task.family,
+            obs=obs or ObservationConfig(preset=task.family),
+            action_dim=task.action_dim,
+            pose_dim=POSE_DIM * task.num_targets,
+            fps=FAMILY_FPS[task.family],
+            episode_length=episode_length or task.episode_length,
+            terminate_on_success=terminate_on_success,
+            render_mode=render_mode,
+        )
 
-        self.sim: Any = None
-        self.builder: Any = None
-        self.raw_obs: Any = None
-        self._elapsed = 0
-        self._seeded = False
-        self._last_pixels: np.ndarray | dict[str, np.ndarray] | None = None
-        self._last_pose: np.ndarray | None = None
-
-    def _ensure_sim(self) -> None:
-        if self.sim is not None:
-            return
+    def _make_sim(self) -> tuple[Any, Any]:
         from lerobot_ximitator.envs.observation import MujocoObservationBuilder
 
-        self.sim = make_robotics_sim(self.spec_entry)
-        self.builder = MujocoObservationBuilder(robotics_scene(self.sim, self.spec_entry), self.obs_config)
+        sim = make_robotics_sim(self.spec_entry)
+        return sim, MujocoObservationBuilder(robotics_scene(sim, self.spec_entry), self.obs_config)
 
-    def observe(self) -> dict[str, Any]:
-        """The observation of the simulator's current state (``object_pose`` kept aside for ``info``)."""
-        full = self.builder.build()
-        self._last_pixels = full["pixels"]
-        self._last_pose = full.pop("object_pose")
-        return full
+    def _reset_sim(self, seed: int | None) -> Any:
+        raw, _ = self.sim.reset(seed=seed)
+        return raw
+
+    def _step_sim(self, action: np.ndarray) -> tuple[Any, float, bool]:
+        raw, reward, _, _, info = self.sim.step(action)
+        return raw, float(reward), bool(info.get(self.spec_entry.success_key, 0.0))
 
     def raw_obs_now(self) -> Any:
         """The gymnasium-robotics env's own observation of its current state (``_get_obs()``)."""
         return self.sim._get_obs()
-
-    @property
-    def object_pose(self) -> np.ndarray | None:
-        """Ground-truth target poses (9n,) of the last observation."""
-        return self._last_pose
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Start an episode; with ``seed`` the initial state (object, goal) is a function of the seed."""
-        super().reset(seed=seed)
-        self._ensure_sim()
-        sim_seed = seed
-        if sim_seed is None and not self._seeded:
-            sim_seed = int(self.np_random.integers(0, 2**31 - 1))
-        if sim_seed is not None:
-            self._seeded = True
-        self.raw_obs, _ = self.sim.reset(seed=sim_seed)
-        self._elapsed = 0
-        obs = self.observe()
-        return obs, {"is_success": False, "object_pose": self._last_pose}
-
-    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
-        """Apply one action in [-1, 1] (clipped); returns the gymnasium 5-tuple."""
-        if self.sim is None:
-            raise RuntimeError("Call reset() before step()")
-        action = np.asarray(action, dtype=np.float32)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"Expected an action of shape {self.action_space.shape}, got {action.shape}")
-        action = np.clip(action, -1.0, 1.0)
-        self.raw_obs, reward, _, _, sim_info = self.sim.step(action)
-        self._elapsed += 1
-        success = bool(sim_info.get(self.spec_entry.success_key, 0.0))
-        obs = self.observe()
-        terminated = success and self.terminate_on_success
-        truncated = self._elapsed >= self._max_episode_steps
-        info: dict[str, Any] = {"is_success": success, "object_pose": self._last_pose}
-        return obs, float(reward), terminated, truncated, info
-
-    def render(self) -> np.ndarray:
-        """RGB frame (H, W, 3) uint8: the last observation's image (its first camera's with ``obs.cameras``)."""
-        if self._last_pixels is None:
-            self._ensure_sim()
-            self.observe()
-        assert self._last_pixels is not None
-        pixels = self._last_pixels
-        if isinstance(pixels, dict):
-            pixels = pixels[self.obs_config.cameras[0]]
-        return pixels.copy()
-
-    def close(self) -> None:
-        """Free the renderer and the simulator."""
-        if self.builder is not None:
-            self.builder.close()
-            self.builder = None
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
 
 
 def _make_env(

@@ -20,9 +20,9 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
+from lerobot_ximitator.envs.env_config import PointCloudEnvConfigMixin, set_observation_features
 from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, robotics_tasks
-from lerobot_ximitator.envs.x_metaworld_config import set_observation_features
 from lerobot_ximitator.features import POINT_CLOUD
 
 
@@ -49,7 +49,7 @@ def _default_map() -> dict[str, str]:
 
 
 @dataclass
-class _XRoboticsEnvConfig(EnvConfig):
+class _XRoboticsEnvConfig(PointCloudEnvConfigMixin, EnvConfig):
     """Shared fields and checks of ``x_adroit`` and ``x_fetch`` (see their docstrings)."""
 
     FAMILY = ""
@@ -91,26 +91,6 @@ class _XRoboticsEnvConfig(EnvConfig):
             )
         self.features[ACTION] = PolicyFeature(type=FeatureType.ACTION, shape=(tasks[0].action_dim,))
         set_observation_features(self.features, self.features_map, self.obs)
-
-    @property
-    def gym_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :class:`~lerobot_ximitator.envs.x_robotics.XRoboticsEnv` (besides task)."""
-        return {
-            "obs": self.obs,
-            "episode_length": self.episode_length,
-            "terminate_on_success": self.terminate_on_success,
-        }
-
-    def get_env_processors(self):
-        """As ``x_metaworld``: announces ``obs`` in each transition's ``info`` (settings check)."""
-        from lerobot.processor import PolicyProcessorPipeline
-
-        from lerobot_ximitator.observation_settings import ObservationSettingsInfoStep
-
-        return (
-            PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),
-            PolicyProcessorPipeline(steps=[]),
-        )
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
         """``{task: {0: VectorEnv of n_envs}}`` as ``lerobot.envs.factory.make_env`` returns."""

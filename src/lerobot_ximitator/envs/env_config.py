@@ -1,0 +1,69 @@
+"""What the package's EnvConfigs (``x_metaworld``, ``x_adroit``, ``x_fetch``) share: their observation
+features and key mapping, the keyword arguments of their gym envs, and the env processor that announces
+the observation settings. Cheap to import (no simulator)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.utils.constants import OBS_IMAGE, OBS_IMAGES
+
+from lerobot_ximitator.envs.observation_config import ObservationConfig
+
+
+def set_observation_features(
+    features: dict[str, PolicyFeature], features_map: dict[str, str], obs: ObservationConfig
+) -> None:
+    """Fill an EnvConfig's ``features`` / ``features_map`` with the observation of ``obs`` (in place).
+
+    ``agent_pos`` -> ``observation.state``, ``point_cloud`` -> ``observation.point_cloud``, and one image
+    (``pixels`` -> ``observation.image``) or one per camera (``pixels/<cam>`` -> ``observation.images.<cam>``,
+    LeRobot's names for a dict of images). Image keys of other settings are dropped first (a config
+    reloaded from JSON brings the ones it was saved with). Shared by every env type of this package.
+    """
+    features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.state_dim,))
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(obs.image_height, obs.image_width, 3))
+    images = (
+        {f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in obs.cameras}
+        if obs.cameras
+        else {"pixels": OBS_IMAGE}
+    )
+    for table in (features, features_map):
+        for key in [k for k in table if (k == "pixels" or k.startswith("pixels/")) and k not in images]:
+            del table[key]
+    for key, policy_key in images.items():
+        features[key] = image
+        features_map[key] = policy_key
+    # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
+    features["point_cloud"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.num_points, obs.point_dim))
+
+
+class PointCloudEnvConfigMixin:
+    """``gym_kwargs`` and ``get_env_processors`` of an EnvConfig with ``obs``, ``episode_length`` and
+    ``terminate_on_success`` fields."""
+
+    obs: ObservationConfig
+    episode_length: int | None
+    terminate_on_success: bool
+
+    @property
+    def gym_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of the env class (besides the task)."""
+        return {
+            "obs": self.obs,
+            "episode_length": self.episode_length,
+            "terminate_on_success": self.terminate_on_success,
+        }
+
+    def get_env_processors(self):
+        """Env pre-processor that announces ``obs`` in each transition's ``info``, so a policy trained on
+        differently made observations fails clearly (:mod:`lerobot_ximitator.observation_settings`)."""
+        from lerobot.processor import PolicyProcessorPipeline
+
+        from lerobot_ximitator.observation_settings import ObservationSettingsInfoStep
+
+        return (
+            PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),
+            PolicyProcessorPipeline(steps=[]),
+        )

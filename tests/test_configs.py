@@ -71,9 +71,7 @@ def test_each_eval_config_parses_with_lerobot(path):
 
     written = json.loads(path.read_text())
     cfg = parse(EvalPipelineConfig, [f"--config_path={path}", "--eval.n_episodes=3"])
-    assert (
-        cfg.env.type == "x_metaworld" and cfg.env.task == written["env"]["task"] and cfg.eval.n_episodes == 3
-    )
+    assert cfg.env.type == "x_metaworld" and cfg.env.task == written["env"]["task"] and cfg.eval.n_episodes == 3
     assert cfg.env.obs.preset == written["env"]["obs"]["preset"]
 
 

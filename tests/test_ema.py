@@ -127,14 +127,8 @@ def test_lerobot_train_resume_continues_the_ema_exactly(tmp_path):
 
     a = straight / "checkpoints" / "000006"
     b = split / "checkpoints" / "000006"
-    wa, wb = (
-        load_file(str(a / "pretrained_model" / "model.safetensors")),
-        load_file(str(b / "pretrained_model" / "model.safetensors")),
-    )
-    sa, sb = (
-        load_file(str(a / "training_state" / EMA_STATE_FILE)),
-        load_file(str(b / "training_state" / EMA_STATE_FILE)),
-    )
+    wa, wb = load_file(str(a / "pretrained_model" / "model.safetensors")), load_file(str(b / "pretrained_model" / "model.safetensors"))
+    sa, sb = load_file(str(a / "training_state" / EMA_STATE_FILE)), load_file(str(b / "training_state" / EMA_STATE_FILE))
     assert int(sa["ema_step"]) == int(sb["ema_step"]) == 6
     for key in wa:
         assert torch.allclose(wa[key], wb[key], atol=1e-5), f"EMA weight {key} differs after resume"

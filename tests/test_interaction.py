@@ -82,13 +82,9 @@ def test_trailing_spacing_starts_every_sampler_from_the_last_training_timestep()
 
     seen = []
     for spacing, steps in (("trailing", 1), ("trailing", 2), ("leading", 1)):
-        head = DiffusionChunkHead(
-            9, 16, 8, PoseHeadConfig(num_inference_steps=steps, timestep_spacing=spacing)
-        )
+        head = DiffusionChunkHead(9, 16, 8, PoseHeadConfig(num_inference_steps=steps, timestep_spacing=spacing))
         real = head.unet.forward
-        head.unet.forward = lambda x, t, global_cond, real=real: (
-            seen.append(t.tolist()) or real(x, t, global_cond)
-        )
+        head.unet.forward = lambda x, t, global_cond, real=real: seen.append(t.tolist()) or real(x, t, global_cond)
         head.sample(torch.zeros(2, 8))
     assert seen == [[99, 99], [99, 99], [49, 49], [0, 0]]
 

@@ -238,3 +238,18 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     assert proc.returncode == 0, proc.stderr[-4000:]
     errors = json.loads((pose / "pose_errors.json").read_text())["summary"]
     assert errors["n_episodes"] == 2 and errors["mean_translation_error_cm"] > 0
+
+
+def test_restored_state_keeps_the_episode_placement():
+    """Per-step keys come from step t, object/goal placement from the episode's first state: relocate's
+    mid-episode obj_pos is the ball's current position, which set_env_state would add to its joints again."""
+    from lerobot_ximitator.data.minari_converter import _state_at
+
+    states = {
+        "qpos": np.arange(6.0).reshape(3, 2),
+        "obj_pos": np.arange(9.0).reshape(3, 3),
+        "qvel": np.ones((3, 2)),
+    }
+    got = _state_at(states, 2)
+    np.testing.assert_array_equal(got["qpos"], [4.0, 5.0])
+    np.testing.assert_array_equal(got["obj_pos"], [0.0, 1.0, 2.0])

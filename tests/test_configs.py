@@ -37,7 +37,8 @@ def parse(config_class, argv: list[str]):
 def test_the_shipped_configs_are_the_ones_the_docs_list():
     assert [p.name for p in TRAIN] == ["dp3_metaworld.json", "rise_metaworld_cpu.json", "x_act_metaworld_cpu.json",
                                        "x_dp3_metaworld.json", "x_rise_metaworld.json", "x_rise_metaworld_cpu.json"]  # fmt: skip
-    assert [p.name for p in EVAL] == ["x_metaworld_door_open.json", "x_metaworld_reach.json"]
+    assert [p.name for p in EVAL] == ["x_adroit_door.json", "x_fetch_push.json", "x_metaworld_door_open.json",
+                                      "x_metaworld_reach.json"]  # fmt: skip
     readme = (CONFIGS / "README.md").read_text()
     for path in TRAIN + EVAL:
         assert f"{path.parent.name}/{path.name}" in readme, path.name
@@ -71,7 +72,8 @@ def test_each_eval_config_parses_with_lerobot(path):
 
     written = json.loads(path.read_text())
     cfg = parse(EvalPipelineConfig, [f"--config_path={path}", "--eval.n_episodes=3"])
-    assert cfg.env.type == "x_metaworld" and cfg.env.task == written["env"]["task"] and cfg.eval.n_episodes == 3
+    assert cfg.env.type == written["env"]["type"] and cfg.env.task == written["env"]["task"]
+    assert cfg.eval.n_episodes == 3
     assert cfg.env.obs.preset == written["env"]["obs"]["preset"]
 
 

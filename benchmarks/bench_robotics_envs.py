@@ -13,6 +13,7 @@ observation). MetaWorld ``reach-v3`` (``x_metaworld``, preset ``default``) is ti
 same run, so the ratios are comparable on a noisy machine. Then ``lerobot-ximitator-record --env=fetch``
 (Python API, ``--record_episodes`` episodes per task, images off and video) into a temporary folder:
 kept frames per wall-clock second, including rejected attempts, dataset writing and finalize.
+``--figure=docs/images/robotics_envs.png`` also draws each task's image and point cloud.
 """
 
 from __future__ import annotations
@@ -91,6 +92,36 @@ def time_recorder(task: str, episodes: int, image_mode: str) -> str:
     )
 
 
+def figure(path: str) -> None:
+    """Per Adroit / Fetch task (seed 0, after 3 zero actions): the RGB image, the point cloud seen from
+    above (x-y) and from the side (x-z), with the true target positions as red crosses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [task for table in ROBOTICS_TASKS.values() for task in table.values()]
+    fig, axes = plt.subplots(len(tasks), 3, figsize=(9, 3 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        env = XRoboticsEnv(task, obs=ObservationConfig(preset=task.family))
+        env.reset(seed=0)
+        for _ in range(3):
+            obs, _, _, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        pc, poses = obs["point_cloud"], info["object_pose"].reshape(-1, 9)
+        row[0].imshow(obs["pixels"])
+        row[0].set_title(f"x_{task.family} {task.name}: {env.obs_config.camera_name}", fontsize=8)
+        row[0].axis("off")
+        for ax, (i, j, name) in zip(row[1:], [(0, 1, "x-y"), (0, 2, "x-z")], strict=True):
+            ax.scatter(pc[:, i], pc[:, j], s=1, c=pc[:, 2], cmap="viridis")
+            ax.scatter(poses[:, i], poses[:, j], c="r", marker="x", s=60)
+            ax.set_title(f"{len(pc)} points, {name} (m)", fontsize=8)
+            ax.set_aspect("equal")
+            ax.tick_params(labelsize=6)
+        env.close()
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=200, help="calls per measurement")
@@ -98,7 +129,12 @@ def main() -> None:
         "--record_episodes", type=int, default=20, help="Fetch recorder: episodes per task (0: skip)"
     )
     ap.add_argument("--out", default=None, help="also write the report to this file")
+    ap.add_argument(
+        "--figure", default=None, help="also draw each task's image and point cloud into this PNG"
+    )
     args = ap.parse_args()
+    if args.figure:
+        figure(args.figure)
     lines: list[str] = []
 
     def emit(line: str) -> None:

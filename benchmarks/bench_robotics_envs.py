@@ -1,4 +1,5 @@
-"""Time the Adroit and Fetch envs (x_adroit, x_fetch) and the Fetch recorder, next to MetaWorld.
+"""Time the Adroit and Fetch envs (x_adroit, x_fetch) and their recorders, next to MetaWorld; count the
+Adroit door expert's successes.
 
 Run (CPU, headless)::
 
@@ -10,10 +11,18 @@ family, 512 points, no extra cameras): the simulator's own ``step`` without any 
 observation builder's ``build()`` split into ``render`` (one RGB+depth pass), ``points`` (unprojection
 and crop), ``fps`` (farthest point sampling) and ``total``, and ``XRoboticsEnv.step`` (simulator step +
 observation). MetaWorld ``reach-v3`` (``x_metaworld``, preset ``default``) is timed the same way in the
-same run, so the ratios are comparable on a noisy machine. Then ``lerobot-ximitator-record --env=fetch``
-(Python API, ``--record_episodes`` episodes per task, images off and video) into a temporary folder:
-kept frames per wall-clock second, including rejected attempts, dataset writing and finalize.
+same run, so the ratios are comparable on a noisy machine (section ``envs``). Then
+``lerobot-ximitator-record --env=fetch`` (both tasks) and ``--env=adroit --task=door`` (Python API,
+``--record_episodes`` episodes per task, images off and video) into a temporary folder: kept frames per
+wall-clock second, including rejected attempts, dataset writing and finalize (section ``recorder``).
+Section ``expert``: the Adroit door expert on ``--expert_seeds`` reset seeds (from 1000), successes and
+the hinge angle reached by the failures. ``--sections`` picks sections (default all).
 ``--figure=docs/images/robotics_envs.png`` also draws each task's image and point cloud.
+
+The Adroit door expert and its recorder were added later than the rest, and measured with::
+
+    MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_robotics_envs.py \
+        --sections=recorder,expert --out=benchmarks/results/robotics_recorders.txt
 """
 
 from __future__ import annotations
@@ -72,11 +81,11 @@ def time_env(label: str, env, n: int) -> str:
     )
 
 
-def time_recorder(task: str, episodes: int, image_mode: str) -> str:
-    from lerobot_ximitator.data.recorder import FetchRecordConfig, RecordDatasetConfig, record
+def time_recorder(family: str, task: str, episodes: int, image_mode: str) -> str:
+    from lerobot_ximitator.data.recorder import RECORD_CONFIGS, RecordDatasetConfig, record
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = FetchRecordConfig(
+        cfg = RECORD_CONFIGS[family](
             task=task,
             num_episodes=episodes,
             seed=0,
@@ -87,8 +96,40 @@ def time_recorder(task: str, episodes: int, image_mode: str) -> str:
         )
         s = record(cfg)
     return (
-        f"record --env=fetch --task={task:<15} image_mode={image_mode:<6} kept {sum(s.kept.values())} "
+        f"record --env={family:<6} --task={task:<15} image_mode={image_mode:<6} kept {sum(s.kept.values())} "
         f"rejected {sum(s.rejected.values())}: {s.frames} frames in {s.wall_s:6.1f} s = {s.frames_per_s:6.1f} frames/s"
+    )
+
+
+def count_expert_successes(seeds: int) -> str:
+    """The Adroit door expert from reset seeds 1000.. (the recorder's loop, without recording)."""
+    from lerobot_ximitator.envs.adroit_expert import AdroitDoorExpert
+    from lerobot_ximitator.envs.robotics_tasks import robotics_task
+
+    env = XRoboticsEnv(
+        robotics_task("adroit", "door"),
+        obs=ObservationConfig(preset="adroit", num_points=32),
+        terminate_on_success=False,
+    )
+    expert, wins, misses = AdroitDoorExpert(), 0, []
+    for seed in range(1000, 1000 + seeds):
+        env.reset(seed=seed)
+        hinge = env.sim.model.joint("door_hinge").qposadr[0]
+        expert.reset()
+        expert.attach(env.sim)
+        best = 0.0
+        for _ in range(env._max_episode_steps):
+            _, _, _, _, info = env.step(expert.get_action(env.raw_obs))
+            best = max(best, float(env.sim.data.qpos[hinge]))
+            if info["is_success"]:
+                wins += 1
+                break
+        else:
+            misses.append(round(best, 2))
+    env.close()
+    return (
+        f"Adroit door expert: {wins} of {seeds} seeds (1000-{999 + seeds}) open the door past 1.35 rad; "
+        f"the others' largest hinge angle (rad): {misses}"
     )
 
 
@@ -125,14 +166,15 @@ def figure(path: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=200, help="calls per measurement")
-    ap.add_argument(
-        "--record_episodes", type=int, default=20, help="Fetch recorder: episodes per task (0: skip)"
-    )
+    ap.add_argument("--record_episodes", type=int, default=20, help="recorder: episodes per task")
+    ap.add_argument("--expert_seeds", type=int, default=200, help="Adroit door expert: seeds to try")
+    ap.add_argument("--sections", default="envs,recorder,expert", help="comma-separated sections to run")
     ap.add_argument("--out", default=None, help="also write the report to this file")
     ap.add_argument(
         "--figure", default=None, help="also draw each task's image and point cloud into this PNG"
     )
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     if args.figure:
         figure(args.figure)
     lines: list[str] = []
@@ -146,23 +188,27 @@ def main() -> None:
     emit(
         f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()}"
     )
-    emit("# ms, median of n calls; 128x128 render, 512 points, each family's preset")
-    emit(
-        f"{'env / task':<22} {'sim_step':>8} {'render':>8} {'points':>8} {'fps':>8} {'build':>8} {'env_step':>8}"
-    )
-    env = XMetaWorldEnv("reach-v3", obs=ObservationConfig())
-    emit(time_env("x_metaworld reach-v3", env, args.n))
-    env.close()
-    for family, table in ROBOTICS_TASKS.items():
-        for name, task in table.items():
-            env = XRoboticsEnv(task, obs=ObservationConfig(preset=family))
-            emit(time_env(f"x_{family} {name}", env, args.n))
-            env.close()
-    if args.record_episodes:
+    if "envs" in sections:
+        emit("# ms, median of n calls; 128x128 render, 512 points, each family's preset")
+        emit(
+            f"{'env / task':<22} {'sim_step':>8} {'render':>8} {'points':>8} {'fps':>8} {'build':>8} {'env_step':>8}"
+        )
+        env = XMetaWorldEnv("reach-v3", obs=ObservationConfig())
+        emit(time_env("x_metaworld reach-v3", env, args.n))
+        env.close()
+        for family, table in ROBOTICS_TASKS.items():
+            for name, task in table.items():
+                env = XRoboticsEnv(task, obs=ObservationConfig(preset=family))
+                emit(time_env(f"x_{family} {name}", env, args.n))
+                env.close()
         emit("")
-        for task in ROBOTICS_TASKS["fetch"]:
+    if "recorder" in sections:
+        for family, task in [("fetch", "push"), ("fetch", "pick_and_place"), ("adroit", "door")]:
             for mode in ("none", "video"):
-                emit(time_recorder(task, args.record_episodes, mode))
+                emit(time_recorder(family, task, args.record_episodes, mode))
+        emit("")
+    if "expert" in sections:
+        emit(count_expert_successes(args.expert_seeds))
     emit(f"# load at the end {os.getloadavg()}")
     if args.out:
         Path(args.out).write_text("\n".join(lines) + "\n")

@@ -73,6 +73,9 @@ def test_unknown_env_or_task_is_a_clear_error():
     with pytest.raises(ValueError, match="not an x_fetch task"):
         ReproduceConfig(env="fetch", tasks=["reach-v3"], variants=[VariantSpec("x", "x_dp3")])
     assert ReproduceConfig(env="fetch", tasks=["push"], variants=[VariantSpec("x", "x_dp3")]).env == "fetch"
+    with pytest.raises(ValueError, match="no scripted expert for Adroit hammer"):
+        ReproduceConfig(env="adroit", tasks=["door", "hammer"], variants=[VariantSpec("x", "x_dp3")])
+    assert ReproduceConfig(env="adroit", tasks=["door"], variants=[VariantSpec("x", "x_dp3")]).env == "adroit"
 
 
 def _reproduce(out: Path) -> subprocess.CompletedProcess:

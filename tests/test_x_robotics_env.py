@@ -1,5 +1,6 @@
 """x_adroit and x_fetch: the task tables against the real models, the observations (crop, poses, no pose
-leak), the configs' clear errors, the Fetch experts and a Fetch recording replayed bit-exactly."""
+leak), the configs' clear errors, the Fetch and Adroit door experts, and Fetch and Adroit recordings replayed
+bit-exactly."""
 
 from __future__ import annotations
 
@@ -176,31 +177,54 @@ def test_fetch_experts_succeed(task):
     assert wins == 5
 
 
-def test_fetch_recording_replays_bit_exactly(tmp_path):
+def test_adroit_door_expert_succeeds():
+    from lerobot_ximitator.envs.families import env_family
+
+    env = XRoboticsEnv(robotics_task("adroit", "door"), obs=ObservationConfig(preset="adroit", num_points=32))
+    expert, wins = env_family("adroit").make_expert("door"), 0
+    for seed in range(5):
+        env.reset(seed=100 + seed)
+        expert.reset()
+        expert.attach(env.sim)
+        for _ in range(env._max_episode_steps):
+            _, _, _, _, info = env.step(expert.get_action(env.raw_obs))
+            if info["is_success"]:
+                wins += 1
+                break
+    env.close()
+    assert wins >= 4  # 114 of 120 seeds in benchmarks/results/robotics_envs.txt
+    with pytest.raises(ValueError, match="convert-minari"):
+        env_family("adroit").make_expert("hammer")
+
+
+@pytest.mark.parametrize(
+    ("family", "task", "fps", "robot", "target"),
+    [
+        ("fetch", "pick_and_place", 25, "fetch", "body:object0"),
+        ("adroit", "door", 100, "adroit_hand", "body:latch"),
+    ],
+)
+def test_recording_replays_bit_exactly(tmp_path, family, task, fps, robot, target):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_ximitator.data.recorder import FetchRecordConfig, RecordDatasetConfig, record
+    from lerobot_ximitator.data.recorder import RECORD_CONFIGS, RecordDatasetConfig, record
 
-    root = tmp_path / "fetch"
-    cfg = FetchRecordConfig(
-        task="pick_and_place",
+    root = tmp_path / family
+    cfg = RECORD_CONFIGS[family](
+        task=task,
         num_episodes=2,
         seed=7,
         progress=False,
-        obs=ObservationConfig(preset="fetch", num_points=128),
-        dataset=RecordDatasetConfig(repo_id="local/fetch_pp", root=str(root), image_mode="none"),
+        obs=ObservationConfig(preset=family, num_points=128),
+        dataset=RecordDatasetConfig(repo_id=f"local/{family}", root=str(root), image_mode="none"),
     )
     summary = record(cfg)
-    assert summary.kept == {"pick_and_place": 2}
+    assert summary.kept == {task: 2}
     side = json.loads((root / "meta" / "x_metaworld.json").read_text())
-    assert (
-        side["env_type"] == "x_fetch"
-        and side["fps"] == 25
-        and side["targets"] == {"pick_and_place": ["body:object0"]}
-    )
-    ds = LeRobotDataset("local/fetch_pp", root=root)
-    assert ds.fps == 25 and ds.meta.robot_type == "fetch"
-    env = XRoboticsEnv(robotics_task("fetch", "pick_and_place"), obs=ObservationConfig.from_dict(side["obs"]))
+    assert side["env_type"] == f"x_{family}" and side["fps"] == fps and side["targets"] == {task: [target]}
+    ds = LeRobotDataset(f"local/{family}", root=root)
+    assert ds.fps == fps and ds.meta.robot_type == robot
+    env = XRoboticsEnv(robotics_task(family, task), obs=ObservationConfig.from_dict(side["obs"]))
     for ep in side["episodes"]:
         start = int(ds.meta.episodes["dataset_from_index"][ep["episode_index"]])
         obs, info = env.reset(seed=ep["seed"])
@@ -220,7 +244,12 @@ def test_recorder_cli_env_choice(tmp_path):
     from pathlib import Path
 
     bin_dir = Path(sys.executable).parent
-    args = [str(bin_dir / "lerobot-ximitator-record"), "--env=adroit", f"--dataset.root={tmp_path / 'x'}"]
+    args = [
+        str(bin_dir / "lerobot-ximitator-record"),
+        "--env=adroit",
+        "--task=hammer",
+        f"--dataset.root={tmp_path / 'x'}",
+    ]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1 and "convert-minari" in proc.stderr and not (tmp_path / "x").exists()
     args = [str(bin_dir / "lerobot-ximitator-record"), "--env=fetch", "--obs.preset=default"]

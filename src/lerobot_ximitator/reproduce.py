@@ -69,9 +69,10 @@ class ReproduceConfig:
 
     Args:
         name: the protocol's name (results go to ``output_dir``, default ``outputs/reproduce/<name>``).
-        env: the env family, ``metaworld`` or ``fetch``: demos from ``lerobot-ximitator-record --env=<env>``,
-            evaluation in ``--env.type=x_<env>``.
-        tasks: tasks of that env (``x_metaworld`` names such as "door-open-v3"; ``x_fetch``: "push").
+        env: the env family, ``metaworld``, ``fetch`` or ``adroit``: demos from
+            ``lerobot-ximitator-record --env=<env>``, evaluation in ``--env.type=x_<env>``.
+        tasks: tasks of that env with a scripted expert (``x_metaworld`` names such as "door-open-v3";
+            ``x_fetch``: "push", "pick_and_place"; ``x_adroit``: "door").
         variants: the rows to compare.
         seeds: training seeds; each (task, seed) gets its own demos (recorded with that seed).
         demos: expert demos per task.
@@ -122,7 +123,9 @@ class ReproduceConfig:
             raise ValueError(f"--jobs must be >= 1, got {self.jobs}")
         from lerobot_ximitator.envs.families import env_family
 
-        env_family(self.env).tasks(",".join(self.tasks))  # unknown env or task: a clear error now
+        family = env_family(self.env)
+        for task in family.tasks(",".join(self.tasks)):  # unknown env or task: a clear error now
+            family.make_expert(task)  # and a task without a scripted expert (Adroit hammer) too
         if self.output_dir is None:
             self.output_dir = f"outputs/reproduce/{self.name}"
 

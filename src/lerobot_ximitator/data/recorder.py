@@ -1,16 +1,16 @@
-"""``lerobot-ximitator-record``: record scripted-expert demos (MetaWorld, Fetch) as a LeRobotDataset v3.
+"""``lerobot-ximitator-record``: record scripted-expert demos (MetaWorld, Fetch, Adroit door) as a LeRobotDataset v3.
 
 Every frame goes through the same env and observation builder as ``--env.type=x_metaworld`` (or, with
-``--env=fetch``, ``--env.type=x_fetch``; :mod:`lerobot_ximitator.envs.families`), so a policy trained on
+``--env=fetch`` / ``--env=adroit``, ``--env.type=x_fetch`` / ``x_adroit``; :mod:`lerobot_ximitator.envs.families`), so a policy trained on
 the recording sees the same point clouds, images and states at evaluation time. Features:
 
 * ``observation.point_cloud``  float32 (P, 3) xyz or (P, 6) xyz+rgb, world frame
 * ``observation.state``        float32 (D,)  (``--obs.state``: 9-d tcp_fingers / hand_fingers, 4-d hand_gripper;
-  Fetch: 5-d fetch_gripper)
+  Fetch: 5-d fetch_gripper; Adroit: 24-d adroit_hand)
 * ``observation.image``        video/image (H, W, 3)  (``--dataset.image_mode=video|image|none``); with
   ``--obs.cameras=[corner2,gripperPOV]`` instead one ``observation.images.<camera>`` per listed camera
 * ``observation.object_pose``  float32 (9n,) ground-truth target poses, names from ``pose_feature_names``
-* ``action``                   float32 (A,)  the (clipped) command sent at this frame (MetaWorld, Fetch: 4)
+* ``action``                   float32 (A,)  the (clipped) command sent at this frame (MetaWorld, Fetch: 4; Adroit door: 28)
 * ``task``                     the task's language description
 
 ``observation.*[t]`` is the state before ``action[t]`` is applied. Only successful episodes are kept
@@ -34,8 +34,10 @@ Example::
     lerobot-ximitator-record --task=reach-v3 --obs.preset=dp3 ...   # DP3's camera, crop and state
     lerobot-ximitator-record --task=reach-v3 --obs.cameras='[corner2,gripperPOV]' ...  # two RGB views
     lerobot-ximitator-record --env=fetch --task=push ...   # Fetch's scripted expert, preset fetch
+    lerobot-ximitator-record --env=adroit --task=door ...  # the Adroit door expert, preset adroit
 
-Adroit has no scripted expert here: its demos come from ``lerobot-ximitator-convert-minari`` (D4RL).
+Adroit hammer, pen and relocate have no scripted expert here: their demos (and D4RL's door demos) come
+from ``lerobot-ximitator-convert-minari``.
 """
 
 import os
@@ -56,7 +58,10 @@ import numpy as np  # noqa: E402
 
 from lerobot_ximitator.envs.families import env_family  # noqa: E402
 from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
-from lerobot_ximitator.envs.x_robotics_config import FetchObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.x_robotics_config import (  # noqa: E402
+    AdroitObservationConfig,
+    FetchObservationConfig,
+)
 from lerobot_ximitator.features import OBJECT_POSE, OBSERVATION_SIDECAR, POINT_CLOUD  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
 
@@ -102,9 +107,9 @@ class RecordConfig:
     """Arguments of ``lerobot-ximitator-record`` (draccus: ``--task=... --dataset.root=...``).
 
     Attributes:
-        env: the env family, ``metaworld`` (default) or ``fetch`` (``--env=fetch``, whose defaults are
-            :class:`FetchRecordConfig`'s). ``adroit`` has no scripted expert: its demos come from
-            ``lerobot-ximitator-convert-minari``.
+        env: the env family, ``metaworld`` (default), ``fetch`` or ``adroit`` (``--env=fetch``: the
+            defaults are :class:`FetchRecordConfig`'s; ``--env=adroit``: :class:`AdroitRecordConfig`'s,
+            task ``door`` only, the other Adroit tasks' demos come from ``lerobot-ximitator-convert-minari``).
         task: MetaWorld: a v3 task, a difficulty group (``hard``...) or a comma-separated list; Fetch:
             ``push``, ``pick_and_place`` or both. All tasks of one dataset must have the same number of
             target objects (``observation.object_pose`` size).
@@ -176,7 +181,21 @@ class FetchRecordConfig(RecordConfig):
     obs: FetchObservationConfig = field(default_factory=FetchObservationConfig)
 
 
-RECORD_CONFIGS: dict[str, type[RecordConfig]] = {"metaworld": RecordConfig, "fetch": FetchRecordConfig}
+@dataclass
+class AdroitRecordConfig(RecordConfig):
+    """:class:`RecordConfig` of ``--env=adroit``: task ``door`` (the only one with a scripted expert) and the
+    ``adroit`` observation preset by default."""
+
+    env: str = "adroit"
+    task: str = "door"
+    obs: AdroitObservationConfig = field(default_factory=AdroitObservationConfig)
+
+
+RECORD_CONFIGS: dict[str, type[RecordConfig]] = {
+    "metaworld": RecordConfig,
+    "fetch": FetchRecordConfig,
+    "adroit": AdroitRecordConfig,
+}
 """The config class of each ``--env`` the recorder records (its defaults are that env's)."""
 
 
@@ -274,7 +293,9 @@ def run_expert_episode(
     """
     obs, info = env.reset(seed=seed)
     if hasattr(policy, "reset"):
-        policy.reset()  # experts with a phase (Fetch pick-and-place) start over
+        policy.reset()  # experts with a phase (Fetch pick-and-place, Adroit door) start over
+    if hasattr(policy, "attach"):
+        policy.attach(env.sim)  # experts that steer with the simulator's own model (Adroit door)
     frames: list[dict] = []
     success_at: int | None = None
     cap = env._max_episode_steps
@@ -719,13 +740,9 @@ def main() -> None:
 
     def entry() -> None:
         env = _env_from_argv(sys.argv[1:])
-        config_class = RECORD_CONFIGS.get(env)
-        if config_class is None:
-            env_family(env)  # unknown env: says which exist
-            raise ValueError(
-                f"lerobot-ximitator-record has no expert for --env={env}. Adroit demos come from the D4RL "
-                "datasets: lerobot-ximitator-convert-minari --dataset_id=D4RL/door/expert-v2 ... (docs/envs.md)."
-            )
+        if env not in RECORD_CONFIGS:
+            raise ValueError(f"Unknown env {env!r}; choose one of {list(RECORD_CONFIGS)} (e.g. --env=fetch)")
+        config_class = RECORD_CONFIGS[env]
 
         def run(cfg: config_class) -> RecordSummary:  # type: ignore[valid-type]
             return _record_cli(cfg)

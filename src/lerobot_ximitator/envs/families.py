@@ -107,13 +107,19 @@ class RoboticsFamily(EnvFamily):
         )
 
     def make_expert(self, task: str) -> Any:
+        name = robotics_task(self.name, task).name
         if self.name == "fetch":
             from lerobot_ximitator.envs.fetch_expert import fetch_expert
 
-            return fetch_expert(robotics_task("fetch", task).name)
+            return fetch_expert(name)
+        if name == "door":
+            from lerobot_ximitator.envs.adroit_expert import AdroitDoorExpert
+
+            return AdroitDoorExpert()
         raise ValueError(
-            "There is no scripted Adroit expert: convert the standard D4RL demonstrations instead, "
-            "`lerobot-ximitator-convert-minari --dataset_id=D4RL/door/expert-v2 ...` (see docs/envs.md)."
+            f"There is no scripted expert for Adroit {name} (only for door): convert the standard D4RL "
+            f"demonstrations instead, `lerobot-ximitator-convert-minari --dataset_id=D4RL/{name}/expert-v2 ...` "
+            "(see docs/envs.md)."
         )
 
 

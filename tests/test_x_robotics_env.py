@@ -192,7 +192,7 @@ def test_adroit_door_expert_succeeds():
                 wins += 1
                 break
     env.close()
-    assert wins >= 4  # 114 of 120 seeds in benchmarks/results/robotics_envs.txt
+    assert wins >= 4  # 189 of 200 seeds in benchmarks/results/robotics_recorders.txt
     with pytest.raises(ValueError, match="convert-minari"):
         env_family("adroit").make_expert("hammer")
 

@@ -19,7 +19,8 @@ model (position of the grasp site ``S_grasp`` only). The arm's actuators are aff
 weaker than their gain (``ctrl`` c holds the joint at ``c * gain / -bias``), so the expert sends the
 target scaled by that ratio plus a proportional correction. The expert reads the simulator's state
 (``attach``), as MetaWorld's experts read privileged object positions: it is a demonstrator, not a
-policy. Measured: ``benchmarks/bench_robotics_envs.py`` (successful seeds of 60).
+policy. Measured: it opens the door on 189 of 200 reset seeds (``benchmarks/results/robotics_recorders.txt``);
+the recorder keeps only the successful episodes.
 """
 
 from __future__ import annotations

@@ -50,7 +50,8 @@ class EnvFamily:
         raise NotImplementedError
 
     def make_expert(self, task: str) -> Any:
-        """A scripted expert with ``get_action(env.raw_obs)`` (and maybe ``reset()``); ValueError if none."""
+        """A scripted expert with ``get_action(env.raw_obs)`` (and maybe ``reset()``, and ``attach(env.sim)``
+        for one that steers with the simulator's state); ValueError if none."""
         raise NotImplementedError
 
 

@@ -159,42 +159,28 @@ def test_create_envs_gives_lerobot_eval_layout():
     venv.close()
 
 
-@pytest.mark.parametrize("task", ["push", "pick_and_place"])
-def test_fetch_experts_succeed(task):
-    from lerobot_ximitator.envs.fetch_expert import fetch_expert
-
-    env = XRoboticsEnv(robotics_task("fetch", task), obs=ObservationConfig(preset="fetch", num_points=32))
-    expert, wins = fetch_expert(task), 0
-    for seed in range(5):
-        env.reset(seed=100 + seed)
-        expert.reset()
-        for _ in range(env._max_episode_steps):
-            _, _, _, _, info = env.step(expert.get_action(env.raw_obs))
-            if info["is_success"]:
-                wins += 1
-                break
-    env.close()
-    assert wins == 5
-
-
-def test_adroit_door_expert_succeeds():
+@pytest.mark.parametrize(
+    ("family", "task", "at_least"),
+    # Adroit door: 189 of 200 seeds in benchmarks/results/robotics_recorders.txt; Fetch: every seed tried.
+    [("fetch", "push", 5), ("fetch", "pick_and_place", 5), ("adroit", "door", 4)],
+)
+def test_scripted_experts_succeed(family, task, at_least):
+    from lerobot_ximitator.data.recorder import run_expert_episode
     from lerobot_ximitator.envs.families import env_family
 
-    env = XRoboticsEnv(robotics_task("adroit", "door"), obs=ObservationConfig(preset="adroit", num_points=32))
-    expert, wins = env_family("adroit").make_expert("door"), 0
-    for seed in range(5):
-        env.reset(seed=100 + seed)
-        expert.reset()
-        expert.attach(env.sim)
-        for _ in range(env._max_episode_steps):
-            _, _, _, _, info = env.step(expert.get_action(env.raw_obs))
-            if info["is_success"]:
-                wins += 1
-                break
+    env = XRoboticsEnv(robotics_task(family, task), obs=ObservationConfig(preset=family, num_points=32))
+    expert = env_family(family).make_expert(task)  # one expert for all episodes: reset() must suffice
+    wins = sum(run_expert_episode(env, expert, 100 + seed, 0, with_image=False)[0] for seed in range(5))
     env.close()
-    assert wins >= 4  # 189 of 200 seeds in benchmarks/results/robotics_recorders.txt
-    with pytest.raises(ValueError, match="convert-minari"):
-        env_family("adroit").make_expert("hammer")
+    assert wins >= at_least
+
+
+def test_adroit_tasks_without_expert_point_to_the_converter():
+    from lerobot_ximitator.envs.families import env_family
+
+    for task in ("hammer", "pen", "relocate"):
+        with pytest.raises(ValueError, match=f"D4RL/{task}/expert-v2"):
+            env_family("adroit").make_expert(task)
 
 
 @pytest.mark.parametrize(

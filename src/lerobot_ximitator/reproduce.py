@@ -169,13 +169,19 @@ def parse_config(args: list[str]) -> ReproduceConfig:
 
 
 def git_commit() -> str:
+    """The checked-out commit now, ``-dirty`` when tracked files differ from it ("unknown" outside git).
+
+    Read when a cell starts: its training and evaluation import the tree as it is then."""
     try:
-        out = subprocess.run(
+        head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True
-        )
-        return out.stdout.strip() or "unknown"
+        ).stdout.strip()
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT, capture_output=True, text=True
+        ).stdout.strip()
     except OSError:
         return "unknown"
+    return (head + ("-dirty" if changed else "")) if head else "unknown"
 
 
 class Runner:
@@ -187,7 +193,6 @@ class Runner:
         self.cells = [Cell(t, v, s) for t in cfg.tasks for v in cfg.variants for s in cfg.seeds]
         self.lock = threading.Lock()
         self.finished = 0
-        self.commit = git_commit()
         self.env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1"),
                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # fmt: skip
 
@@ -227,7 +232,7 @@ class Runner:
             return json.loads(done.read_text())
         if cell_dir.exists():  # an interrupted cell: start it again from nothing
             shutil.rmtree(cell_dir)
-        start = time.time()
+        start, commit = time.time(), git_commit()
         data = self.dataset(cell.task, cell.seed)
         self.say(cell, f"training {cell.variant.policy_type} for {cfg.steps} steps")
         train = cell_dir / "train"
@@ -254,7 +259,7 @@ class Runner:
             "success": overall["pc_success"] / 100,
             "episodes": overall["n_episodes"],
             "wall_s": round(time.time() - start, 1),
-            "commit": self.commit,
+            "commit": commit,
         }
         tmp = done.with_suffix(".tmp")
         tmp.write_text(json.dumps(result, indent=2))

@@ -101,7 +101,7 @@ def _info_pose(info: dict, num_envs: int) -> np.ndarray:
     if GT_POSE_KEY not in info:
         raise KeyError(
             f"the env's info has no '{GT_POSE_KEY}': pose diagnostics need the ground truth, which the "
-            "this package's envs provide (--env.type=x_metaworld, x_adroit or x_fetch)"
+            "envs of this package provide (--env.type=x_metaworld, x_adroit or x_fetch)"
         )
     return np.asarray(info[GT_POSE_KEY], dtype=np.float32).reshape(num_envs, -1)
 
@@ -234,13 +234,17 @@ def plot_pose_chunks(episode: dict, chunk_steps: int, out_dir: Path) -> Path:
                 seg = slice(start, start + chunk_steps)
                 ax.plot(steps[seg], pred[seg, 9 * obj + axis], "-", color=colors(c % 10), linewidth=2)
                 ax.plot(steps[start], pred[start, 9 * obj + axis], "o", color=colors(c % 10), markersize=3)
-            ax.set(title=f"object {name}: predicted chunks (K = {chunk_steps})", xlabel="env step", ylabel="m")
+            ax.set(
+                title=f"object {name}: predicted chunks (K = {chunk_steps})", xlabel="env step", ylabel="m"
+            )
         axes[3].plot(steps, rot[:, obj], label=f"obj{obj}")
     for start in starts:
         axes[3].axvline(start, color="0.85", linewidth=0.8, zorder=0)
     axes[3].set(title="rotation error, chunk boundaries", xlabel="env step", ylabel="degrees")
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"seed {episode['seed']}, " + ("success" if episode["success"] else "no success"), fontsize=9)
+    fig.suptitle(
+        f"seed {episode['seed']}, " + ("success" if episode["success"] else "no success"), fontsize=9
+    )
     fig.tight_layout()
     path = out_dir / "pose_chunks.png"
     fig.savefig(path, dpi=110)
@@ -279,7 +283,9 @@ def pose_eval(
     summary = {
         "task": cfg.env.task,
         "oracle": cfg.oracle,
-        "oracle_noise": [cfg.oracle_rotation_noise, cfg.oracle_translation_noise] if cfg.oracle == "gt_noise" else None,
+        "oracle_noise": [cfg.oracle_rotation_noise, cfg.oracle_translation_noise]
+        if cfg.oracle == "gt_noise"
+        else None,
         "n_episodes": len(episodes),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "mean_translation_error_cm": float(np.mean([np.mean(e["trans_cm"]) for e in episodes])),
@@ -291,7 +297,9 @@ def pose_eval(
     chunks_png = plot_pose_chunks(episodes[0], policy.config.n_action_steps, out_dir)
     logging.info("pose diagnostics: %s", summary)
     print(json.dumps(summary, indent=2))
-    print(f"pose error numbers: {out_dir / 'pose_errors.json'}\nplots: {errors_png}, {traj_png}, {chunks_png}")
+    print(
+        f"pose error numbers: {out_dir / 'pose_errors.json'}\nplots: {errors_png}, {traj_png}, {chunks_png}"
+    )
     return summary
 
 

@@ -41,9 +41,13 @@ def read_dataset_sidecar(root: str | Path | None) -> dict[str, Any] | None:
     try:
         sidecar = json.loads(path.read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is not a valid observation-settings file ({e}); re-record the dataset") from e
+        raise ValueError(
+            f"{path} is not a valid observation-settings file ({e}); re-record the dataset"
+        ) from e
     if not isinstance(sidecar, dict):
-        raise ValueError(f"{path} is not a valid observation-settings file (not a JSON object); re-record the dataset")
+        raise ValueError(
+            f"{path} is not a valid observation-settings file (not a JSON object); re-record the dataset"
+        )
     return sidecar
 
 

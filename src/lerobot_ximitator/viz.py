@@ -78,7 +78,9 @@ def load_episode(cfg: EpisodeVizConfig) -> EpisodeData:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if not cfg.repo_id:
-        raise ValueError("pass --repo_id (and --root for a local dataset), or --policy.path to look at a checkpoint")
+        raise ValueError(
+            "pass --repo_id (and --root for a local dataset), or --policy.path to look at a checkpoint"
+        )
     ds = LeRobotDataset(cfg.repo_id, root=cfg.root, episodes=[cfg.episode])
     features = ds.meta.features
     if POINT_CLOUD not in features:
@@ -140,9 +142,22 @@ def animate_episode(data: EpisodeData, cfg: EpisodeVizConfig) -> Path:
             if data.actions is not None and data.actions.shape[1] >= 3:
                 motion = data.actions[t, :3]
                 scale = 0.05 / max(float(np.linalg.norm(motion)), 1e-6)
-                ax.quiver(*data.ee_path[t], *(motion * scale), color="tab:orange", linewidth=2, label="action (direction)")
+                ax.quiver(
+                    *data.ee_path[t],
+                    *(motion * scale),
+                    color="tab:orange",
+                    linewidth=2,
+                    label="action (direction)",
+                )
             ax.legend(loc="upper left", fontsize=7)
-        ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+        ax.set(
+            xlim=(lo[0], hi[0]),
+            ylim=(lo[1], hi[1]),
+            zlim=(lo[2], hi[2]),
+            xlabel="x (m)",
+            ylabel="y (m)",
+            zlabel="z (m)",
+        )
         posed = "" if data.poses is not None else " (no observation.object_pose)"
         ax.set_title(f"{data.title}{posed}\nframe {t} / {len(data.clouds) - 1}", fontsize=9)
 

@@ -156,7 +156,9 @@ class DiffusionChunkHead(nn.Module):
         )
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
-    def loss(self, target: Tensor, cond: Tensor, valid: Tensor | None = None, per_dim: bool = False) -> Tensor:
+    def loss(
+        self, target: Tensor, cond: Tensor, valid: Tensor | None = None, per_dim: bool = False
+    ) -> Tensor:
         """Denoising MSE.
 
         Args:

@@ -417,8 +417,10 @@ class PoseActionInteraction(nn.Module):
         With ``past_pose_override`` set (the oracle of the pose diagnostics), the past poses are those
         (the past actions stay the policy's own).
         """
-        past_actions, past_poses, has_past = self.history.condition(  # history settles the pending chunk first
-            reference.shape[0], self.action_dim, self.pose_dim, reference.device, reference.dtype
+        past_actions, past_poses, has_past = (
+            self.history.condition(  # history settles the pending chunk first
+                reference.shape[0], self.action_dim, self.pose_dim, reference.device, reference.dtype
+            )
         )
         if self.past_pose_override is not None:
             if self.past_pose_override.shape != past_poses.shape:

@@ -280,7 +280,10 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
             target = torch.cat([chunks.target_actions, chunks.target_poses], dim=-1)
             valid = None if chunks.valid_actions is None else chunks.valid_actions & chunks.valid_poses
             per_dim = self.action_head.loss(target, self.base_condition(f_vis), valid, per_dim=True)
-            loss_action, loss_pose = per_dim[:, : self.action_dim].mean(1), per_dim[:, self.action_dim :].mean(1)
+            loss_action, loss_pose = (
+                per_dim[:, : self.action_dim].mean(1),
+                per_dim[:, self.action_dim :].mean(1),
+            )
             loss = per_dim.mean(1)
         else:
             cond_action, cond_pose = self.interaction.training_conditions(
@@ -288,7 +291,9 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
                 pose_has_past=chunks.pose_has_past,
             )  # fmt: skip
             if mode == "mba_cascade":  # as MBA: the pose head's own sample feeds the action head
-                cond_action = self.interaction.cascade(cond_action, self.interaction.pose_head.sample(cond_pose))
+                cond_action = self.interaction.cascade(
+                    cond_action, self.interaction.pose_head.sample(cond_pose)
+                )
             loss_action = self.action_head.loss(chunks.target_actions, cond_action, chunks.valid_actions)
             loss_pose = self.interaction.pose_head.loss(chunks.target_poses, cond_pose, chunks.valid_poses)
             loss = self.interaction.joint_loss(loss_action, loss_pose)

@@ -213,7 +213,11 @@ class XACTPolicy(InteractionPolicyMixin, ModelCardMixin, ACTPolicy):
         check_finite(batch, self._input_keys())
         vis = self.model.visual_tokens(self._images(batch))
         cond_action, cond_pose = self.interaction.training_conditions(
-            vis, chunks.past_actions, chunks.past_poses, chunks.action_has_past, pose_has_past=chunks.pose_has_past
+            vis,
+            chunks.past_actions,
+            chunks.past_poses,
+            chunks.action_has_past,
+            pose_has_past=chunks.pose_has_past,
         )
         actions_hat, (mu, log_sigma_x2) = self.model.predict_actions(
             batch.get(OBS_STATE),

@@ -41,13 +41,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lerobot_ximitator.envs.observation import (  # noqa: E402
-    ObservationBuilder,
-    make_metaworld_env,
-    reset_metaworld_env,
-)
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.metaworld_sim import ObservationBuilder, make_metaworld_env, reset_metaworld_env
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv  # noqa: E402
+from lerobot_ximitator.observation.config import ObservationConfig  # noqa: E402
 
 TABLE_TOP_Z = 0.005
 """Points below this world height (m) are table top (its surface is z = 0)."""

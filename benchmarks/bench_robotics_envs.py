@@ -42,10 +42,10 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
 from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS  # noqa: E402
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv  # noqa: E402
 from lerobot_ximitator.envs.x_robotics import XRoboticsEnv  # noqa: E402
+from lerobot_ximitator.observation.config import ObservationConfig  # noqa: E402
 
 
 def _median_ms(fn, n: int) -> float:

@@ -56,8 +56,12 @@ CONFIGS = {"paper (64..512, d 512)": (PAPER_PLANES, 512), "cpu (32..256, d 256)"
 
 def metaworld_clouds(num_points: int, batch: int) -> torch.Tensor:
     """(batch, P, 3) world-frame clouds, one per task of TASKS (cycled), seed 0."""
-    from lerobot_ximitator.envs.observation import ObservationBuilder, make_metaworld_env, reset_metaworld_env
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
+    from lerobot_ximitator.envs.metaworld_sim import (
+        ObservationBuilder,
+        make_metaworld_env,
+        reset_metaworld_env,
+    )
+    from lerobot_ximitator.observation.config import ObservationConfig
 
     clouds = []
     for i in range(batch):

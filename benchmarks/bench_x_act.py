@@ -73,9 +73,9 @@ from lerobot.policies.act.configuration_act import ACTConfig  # noqa: E402
 from lerobot.policies.act.modeling_act import ACTPolicy  # noqa: E402
 
 import lerobot_ximitator  # noqa: E402, F401  (installs the data adapters)
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig  # noqa: E402
 from lerobot_ximitator.features import OBJECT_POSE  # noqa: E402
+from lerobot_ximitator.observation.config import ObservationConfig  # noqa: E402
 from lerobot_ximitator.policies.x_act.configuration_x_act import CPU_PRESET, XACTConfig  # noqa: E402
 from lerobot_ximitator.policies.x_act.modeling_x_act import XACTPolicy  # noqa: E402
 

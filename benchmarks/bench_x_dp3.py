@@ -70,9 +70,9 @@ from tiny_dataset import make_tiny_dataset  # noqa: E402
 
 import lerobot_ximitator  # noqa: E402, F401  (installs the per-feature window adapter)
 from lerobot_ximitator.data import windows  # noqa: E402
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig  # noqa: E402
 from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD  # noqa: E402
+from lerobot_ximitator.observation.config import ObservationConfig  # noqa: E402
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config  # noqa: E402
 from lerobot_ximitator.policies.dp3.modeling_dp3 import DP3Policy  # noqa: E402
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config  # noqa: E402

@@ -20,8 +20,8 @@ from lerobot.scripts.lerobot_eval import eval_main
 from lerobot.scripts.lerobot_train import train
 
 from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 
 

@@ -22,8 +22,8 @@ from lerobot.scripts.lerobot_train import train
 
 from lerobot_ximitator.data.object_pose import add_object_pose
 from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.features import OBJECT_POSE
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 from lerobot_ximitator.pose import pose9d_from_pos_quat, pose9d_to_pos_quat
 

@@ -19,8 +19,8 @@ from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.pose import rotation_error, translation_error
 from lerobot_ximitator.processing import unnormalize_pose
 

@@ -16,7 +16,7 @@ lerobot-ximitator-pose-eval.
 
 import argparse
 
-from lerobot_ximitator.hub import PushConfig, push_checkpoint
+from lerobot_ximitator.cli.push import PushConfig, push_checkpoint
 
 
 def main() -> None:

@@ -42,12 +42,12 @@ def mw_builder():
 
     Everything it builds is closed at teardown.
     """
-    from lerobot_ximitator.envs.observation import (
+    from lerobot_ximitator.envs.metaworld_sim import (
         ObservationBuilder,
         make_metaworld_env,
         reset_metaworld_env,
     )
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
+    from lerobot_ximitator.observation.config import ObservationConfig
 
     made = []
 

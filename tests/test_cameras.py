@@ -17,17 +17,14 @@ from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, prepr
 from lerobot.utils.constants import OBS_IMAGE, OBS_IMAGES
 
 import lerobot_ximitator.data.recorder as recorder
-from lerobot_ximitator.data.recorder import (
-    SIDECAR,
-    RecordConfig,
-    RecordDatasetConfig,
-    dataset_features,
-    record,
-)
-from lerobot_ximitator.envs.observation_config import METAWORLD_CAMERAS, PRESETS, ObservationConfig
+from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
+from lerobot_ximitator.data.writer import dataset_features
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv, observation_space_for
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig
-from lerobot_ximitator.observation_settings import settings_differences
+from lerobot_ximitator.features import DATASET_SIDECAR
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.presets import METAWORLD_CAMERAS, PRESETS
+from lerobot_ximitator.observation.settings import settings_differences
 
 TWO = ["corner2", "gripperPOV"]
 KEYS = [f"{OBS_IMAGES}.corner2", f"{OBS_IMAGES}.gripperPOV"]
@@ -147,7 +144,7 @@ def test_space_and_dataset_features():
 
 @pytest.mark.parametrize("task", ["reach-v3", "assembly-v3", "bin-picking-v3"])
 def test_metaworld_cameras_are_the_models(task):
-    from lerobot_ximitator.envs.observation import make_metaworld_env
+    from lerobot_ximitator.envs.metaworld_sim import make_metaworld_env
 
     env = make_metaworld_env(task)
     names = [env.model.camera(i).name for i in range(env.model.ncam)]
@@ -163,7 +160,8 @@ def test_every_camera_is_upright(mw_builder):
     side of the table (+y) must be at the top. Checks too that the images are the raw renders, flipped
     where the builder flips, and that a listed camera_name reuses the point cloud's render.
     """
-    from lerobot_ximitator.envs.observation import _FLIPPED_CAMERAS, camera_focal_px
+    from lerobot_ximitator.envs.metaworld_sim import _FLIPPED_CAMERAS
+    from lerobot_ximitator.observation.camera import camera_focal_px
 
     b = mw_builder("pick-place-v3", image_height=64, image_width=64, cameras=list(METAWORLD_CAMERAS))
     obs = b.build()
@@ -251,7 +249,7 @@ def test_two_camera_video_recording_loads(tmp_path: Path):
     ds = LeRobotDataset("local/two_cams", root=root)
     assert ds.num_episodes == 2 and sorted(ds.meta.video_keys) == sorted(KEYS)
     assert OBS_IMAGE not in ds.meta.features
-    side = json.loads((root / SIDECAR).read_text())
+    side = json.loads((root / DATASET_SIDECAR).read_text())
     assert side["obs"]["cameras"] == TWO and side["obs"] == obs.to_dict()
 
     last = ds.num_frames - 1

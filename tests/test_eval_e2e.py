@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from test_train_e2e import tiny_train_args
 
+from lerobot_ximitator.features import DATASET_SIDECAR
+
 BIN = Path(sys.executable).parent
 ENV_ARGS = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=24", "--env.obs.num_points=64"]
 
@@ -39,7 +41,7 @@ def checkpoint(tmp_path_factory) -> Path:
     ckpt = train / "checkpoints" / "last" / "pretrained_model"
     # the checkpoint remembers how its training observations were made
     settings = json.loads((ckpt / "config.json").read_text())["observation_settings"]
-    assert settings == json.loads((data / "meta" / "x_metaworld.json").read_text())["obs"]
+    assert settings == json.loads((data / DATASET_SIDECAR).read_text())["obs"]
     return ckpt
 
 

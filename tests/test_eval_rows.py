@@ -8,8 +8,8 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 
 from lerobot_ximitator.core.interaction import InteractionConfig
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
 

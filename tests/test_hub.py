@@ -16,7 +16,8 @@ import pytest
 from test_eval_e2e import BIN, run
 from test_train_e2e import tiny_train_args
 
-from lerobot_ximitator.hub import build_model_card, env_obs_flags
+from lerobot_ximitator.cards import build_model_card, env_obs_flags
+from lerobot_ximitator.features import DATASET_SIDECAR
 
 REPO = "tester/x_dp3_reach"
 CAPTURE = Path(__file__).with_name("hub_capture.py")
@@ -93,7 +94,7 @@ def _run_with_cache(args: list[str], cache_env: dict) -> None:
 
 @pytest.mark.slow
 def test_the_pushed_repo_loads_by_id_in_lerobot_eval_pose_eval_and_fine_tuning(pushed, hub_cache, tmp_path):
-    card_flags = env_obs_flags(json.loads((pushed["data"] / "meta" / "x_metaworld.json").read_text()))
+    card_flags = env_obs_flags(json.loads((pushed["data"] / DATASET_SIDECAR).read_text()))
     _run_with_cache([str(BIN / "lerobot-eval"), f"--policy.path={REPO}", "--policy.device=cpu", *EVAL_ENV,
                      *card_flags, "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={tmp_path / 'eval'}"],
                     hub_cache)  # fmt: skip
@@ -117,7 +118,7 @@ def test_lerobot_ximitator_push_puts_the_measured_success_rate_on_the_card(pushe
          "--env.obs.num_points=64", "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={eval_dir}"])  # fmt: skip
     successes = json.loads((eval_dir / "eval_info.json").read_text())["per_task"][0]["metrics"]["successes"]
     capture = tmp_path / "hub"
-    captured_run(capture, "lerobot_ximitator.hub", [f"--checkpoint={pushed['ckpt']}", "--repo_id=tester/again",
+    captured_run(capture, "lerobot_ximitator.cli.push", [f"--checkpoint={pushed['ckpt']}", "--repo_id=tester/again",
                  f"--eval_info={eval_dir / 'eval_info.json'}"])  # fmt: skip
     repo = capture / "model" / "tester" / "again"
     for needed in ("config.json", "model.safetensors", "train_config.json", "README.md",
@@ -130,7 +131,7 @@ def test_lerobot_ximitator_push_puts_the_measured_success_rate_on_the_card(pushe
 
 
 def test_push_refuses_what_is_not_a_checkpoint(tmp_path):
-    from lerobot_ximitator.hub import PushConfig, push_checkpoint
+    from lerobot_ximitator.cli.push import PushConfig, push_checkpoint
 
     with pytest.raises(ValueError, match="not a checkpoint folder"):
         push_checkpoint(PushConfig(checkpoint=str(tmp_path), repo_id="a/b"))
@@ -174,7 +175,7 @@ def test_the_recorder_pushes_the_dataset_with_a_card_that_describes_the_pose_fea
                                                    image_mode="none"))  # fmt: skip
     record(cfg)
     repo = capture / "dataset" / "tester" / "door"
-    for needed in ("meta/info.json", "meta/x_metaworld.json", "README.md"):
+    for needed in ("meta/info.json", DATASET_SIDECAR, "README.md"):
         assert (repo / needed).is_file(), needed
     assert list(repo.glob("data/*/*.parquet"))
     card = (repo / "README.md").read_text()
@@ -187,7 +188,7 @@ def test_the_recorder_pushes_the_dataset_with_a_card_that_describes_the_pose_fea
 
 
 def test_the_card_eval_flags_rebuild_the_recording_observations():
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
+    from lerobot_ximitator.observation.config import ObservationConfig
 
     recorded = ObservationConfig(num_points=64, crop_max=[0.5, 1.0, 0.4]).to_dict()
     flags = env_obs_flags({"obs_preset": "default", "obs": recorded})

@@ -16,9 +16,10 @@ import pytest
 
 from lerobot_ximitator.data.minari_converter import ConvertConfig, convert, replay_episode
 from lerobot_ximitator.data.recorder import RecordDatasetConfig
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.robotics_tasks import robotics_task
 from lerobot_ximitator.envs.x_robotics import XRoboticsEnv
+from lerobot_ximitator.features import DATASET_SIDECAR
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.pose import pose9d_from_matrix_np
 
 BIN = Path(sys.executable).parent
@@ -106,7 +107,7 @@ def test_success_only_keeps_the_successful_episode(minari_home, tmp_path):
 
     summary = convert(_cfg(tmp_path / "ds", "test/door/states-v0"))
     assert (summary.kept, summary.rejected, summary.frames, summary.replay) == (1, 2, STEPS, "state")
-    side = json.loads((tmp_path / "ds" / "meta" / "x_metaworld.json").read_text())
+    side = json.loads((tmp_path / "ds" / DATASET_SIDECAR).read_text())
     assert side["env_type"] == "x_adroit" and side["fps"] == 100 and side["tasks"] == ["door"]
     assert side["episodes"] == [{"episode_index": 0, "minari_episode": 1, "frames": STEPS, "success": True}]
     assert side["source"] == {

@@ -26,7 +26,8 @@ from common import (
 from test_train_e2e import tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
-from lerobot_ximitator.core.interaction import MODES, InteractionConfig
+from lerobot_ximitator.core.interaction import InteractionConfig
+from lerobot_ximitator.core.modes import MODES
 
 # mode -> (actions depend on the history, poses depend on the history) at inference
 DEPENDS = {
@@ -81,7 +82,7 @@ def test_training_gates_each_branch_by_the_mode(policy_type, mode):
     if mode == "hybrid":  # a coin per batch: conditioned batches and sep_aux batches
         assert seen == {(True, True), (False, False)}
     else:
-        assert seen == {MODES[mode]}
+        assert seen == {MODES[mode].reads}
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and "loss_pose" in info
 

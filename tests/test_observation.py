@@ -6,17 +6,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from lerobot_ximitator.envs.observation import (
+from lerobot_ximitator.envs.metaworld_sim import (
     ObservationBuilder,
     make_metaworld_env,
-    read_object_pose,
     reset_metaworld_env,
     resolve_targets,
-    sample_indices,
-    sample_points,
-    sample_with_reserve,
 )
-from lerobot_ximitator.envs.observation_config import PRESETS, ObservationConfig, dp3_crop_rotation
 from lerobot_ximitator.envs.tasks import (
     DIFFICULTY_TO_TASKS,
     SUPPORTED_TASKS,
@@ -24,6 +19,10 @@ from lerobot_ximitator.envs.tasks import (
     check_task,
     resolve_tasks,
 )
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.presets import PRESETS, dp3_crop_rotation
+from lerobot_ximitator.observation.readers import read_object_pose
+from lerobot_ximitator.observation.sampling import sample_indices, sample_points, sample_with_reserve
 from lerobot_ximitator.pose import POSE_DIM, pose9d_to_matrix_np
 
 BRIEF_TASKS = [
@@ -47,7 +46,7 @@ def _goal_pixels(builder: ObservationBuilder) -> np.ndarray:
 
 def _target_points(builder: ObservationBuilder, body_ids: set[int]) -> np.ndarray:
     """World points of the pixels that show a visible geom of one of ``body_ids`` (segmentation pass)."""
-    from lerobot_ximitator.envs.observation import depth_to_world_points, pixel_rays
+    from lerobot_ximitator.observation.camera import depth_to_world_points, pixel_rays
 
     m = builder.model
     _, depth = builder.render_rgbd()
@@ -124,7 +123,7 @@ def test_depth_is_metric(mw_builder, preset):
     np.testing.assert_allclose(depth[near], ref[near], atol=1e-4)
 
     m, d = b.model, b.data
-    from lerobot_ximitator.envs.observation import pixel_rays
+    from lerobot_ximitator.observation.camera import pixel_rays
 
     rays = pixel_rays(*depth.shape, float(m.cam_fovy[b.cam_id]))
     cam_pos, cam_rot = b.camera_pose()

@@ -281,7 +281,7 @@ SETTINGS = {"camera_name": "corner2", "num_points": 64, "crop_min": [-0.5, 0.2, 
 
 
 def test_observation_settings_mismatch_is_a_clear_error_and_can_be_overridden():
-    from lerobot_ximitator.observation_settings import INFO_KEY
+    from lerobot_ximitator.observation.settings import INFO_KEY
 
     policy = make_policy("x_dp3", observation_settings=dict(SETTINGS)).eval()
     same = {**env_obs(1), "info": {INFO_KEY: {**SETTINGS, "crop_min": (-0.5, 0.2, 0.0)}}}  # tuples == lists
@@ -295,7 +295,7 @@ def test_observation_settings_mismatch_is_a_clear_error_and_can_be_overridden():
     make_policy("x_dp3").eval().select_action(other)  # trained on data that does not say: nothing to check
 
     # a checkpoint from before a settings field existed: the field had the default preset's value
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
+    from lerobot_ximitator.observation.config import ObservationConfig
 
     old = {k: v for k, v in ObservationConfig(num_points=64).to_dict().items() if k not in ("znear", "goal_points")}
     env_now = {**env_obs(1), "info": {INFO_KEY: ObservationConfig(num_points=64).to_dict()}}
@@ -309,18 +309,18 @@ def test_observation_settings_are_read_from_the_training_dataset(tmp_path):
     import json
     from types import SimpleNamespace
 
-    from lerobot_ximitator.features import OBSERVATION_SIDECAR
+    from lerobot_ximitator.features import DATASET_SIDECAR
 
     (tmp_path / "meta").mkdir()
-    (tmp_path / OBSERVATION_SIDECAR).write_text(json.dumps({"obs": SETTINGS, "seed": 0}))
+    (tmp_path / DATASET_SIDECAR).write_text(json.dumps({"obs": SETTINGS, "seed": 0}))
     policy = make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))
     # stored resolved: fields an older recorder did not write get the values it used (the default preset)
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
+    from lerobot_ximitator.observation.config import ObservationConfig
 
     full = ObservationConfig(**SETTINGS).to_dict()
     assert policy.config.observation_settings == full and full["crop_max"] == [0.55, 1.05, 0.6]
     policy.save_pretrained(tmp_path / "ckpt")
     assert type(policy).from_pretrained(tmp_path / "ckpt").config.observation_settings == full
-    (tmp_path / OBSERVATION_SIDECAR).write_text("{not json")
+    (tmp_path / DATASET_SIDECAR).write_text("{not json")
     with pytest.raises(ValueError, match="not a valid observation-settings file"):
         make_policy("dp3", dataset_meta=SimpleNamespace(root=tmp_path))

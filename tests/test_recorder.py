@@ -15,18 +15,12 @@ from conftest import RECORDED_EPISODES, RECORDED_SEED, RECORDED_TASK
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 import lerobot_ximitator.data.recorder as recorder
-from lerobot_ximitator.data.recorder import (
-    SIDECAR,
-    RecordConfig,
-    RecordDatasetConfig,
-    record,
-    recover_interrupted_install,
-    run_expert_episode,
-    temp_dirs_for,
-)
-from lerobot_ximitator.envs.observation_config import ObservationConfig
+from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record, run_expert_episode
+from lerobot_ximitator.data.writer import recover_interrupted_install, temp_dirs_for
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, expert_policy_name, task_description
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
+from lerobot_ximitator.features import DATASET_SIDECAR
+from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.pose import pose_feature_names
 
 
@@ -46,7 +40,7 @@ def _load(root: Path, repo_id: str) -> LeRobotDataset:
 
 
 def _sidecar(root: Path) -> dict:
-    return json.loads((root / SIDECAR).read_text())
+    return json.loads((root / DATASET_SIDECAR).read_text())
 
 
 def _episode_columns(root: Path, repo_id: str, episode: int) -> dict[str, np.ndarray]:
@@ -75,7 +69,7 @@ def test_dataset_loads_with_expected_features(recorded_dataset):
     assert item["observation.point_cloud"].shape == (512, 3)
     assert item["observation.image"].shape == (3, 128, 128)
     assert item["task"] == task_description(RECORDED_TASK)
-    side = json.loads((summary.root / SIDECAR).read_text())
+    side = json.loads((summary.root / DATASET_SIDECAR).read_text())
     assert side["obs"]["num_points"] == 512 and side["fps"] == XMETAWORLD_FPS
     assert side["obs"] == cfg.obs.to_dict() and side["obs_preset"] == "default"
     assert [e["episode_index"] for e in side["episodes"]] == list(range(RECORDED_EPISODES))
@@ -306,7 +300,7 @@ def test_rejects_failed_episodes(tmp_path, monkeypatch):
     monkeypatch.setattr(recorder, "run_expert_episode", first_attempt_idle)
     summary = record(_quick_cfg(tmp_path / "ds", episode_length=80))
     assert summary.rejected == {"reach-v3": 1} and summary.kept == {"reach-v3": 1}
-    side = json.loads((summary.root / SIDECAR).read_text())
+    side = json.loads((summary.root / DATASET_SIDECAR).read_text())
     assert side["rejected"] == {"reach-v3": 1}
     # The rejected attempt consumed seed 0: episode 0 is seed 1, and that seed gives its first frame.
     rec = _episode_columns(summary.root, "local/quick", 0)

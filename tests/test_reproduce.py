@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from test_eval_e2e import BIN
 
-from lerobot_ximitator.reproduce import (
+from lerobot_ximitator.cli.reproduce import (
     PROTOCOLS_DIR,
     ReproduceConfig,
     VariantSpec,

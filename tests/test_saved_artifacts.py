@@ -46,7 +46,9 @@ def test_saved_checkpoint_acts_as_when_saved(name: str, tmp_path: Path):
     got = expected_outputs(path, DATASET)
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
-        torch.testing.assert_close(got[key], value, atol=ATOL, rtol=RTOL, msg=lambda m, k=key: f"{name} {k}: {m}")
+        torch.testing.assert_close(
+            got[key], value, atol=ATOL, rtol=RTOL, msg=lambda m, k=key: f"{name} {k}: {m}"
+        )
 
 
 def test_saved_checkpoints_load_strictly(tmp_path: Path):
@@ -63,7 +65,7 @@ def test_saved_recording_keeps_its_observation_settings():
     """The recording's sidecar (an older file name) is still read, and matches what its checkpoints saved."""
     import json
 
-    from lerobot_ximitator.observation_settings import read_dataset_observation_settings
+    from lerobot_ximitator.observation.settings import read_dataset_observation_settings
 
     settings = read_dataset_observation_settings(DATASET)
     assert settings is not None and settings["num_points"] == 64 and settings["cameras"] == ["corner2"]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_ximitator.viz import EpisodeVizConfig, animate_episode, load_episode
+from lerobot_ximitator.cli.viz import EpisodeVizConfig, animate_episode, load_episode
 
 BIN = Path(sys.executable).parent
 

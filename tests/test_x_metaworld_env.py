@@ -15,10 +15,10 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.tasks import DIFFICULTY_TO_TASKS, XMETAWORLD_FPS
 from lerobot_ximitator.envs.x_metaworld import OBSERVATION_KEYS, XMetaWorldEnv
 from lerobot_ximitator.envs.x_metaworld_config import XMetaWorldEnvConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 
 
 @dataclass

@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_ximitator.envs.observation_config import ADROIT_HAND_JOINTS, ENV_CAMERAS, ObservationConfig
 from lerobot_ximitator.envs.point_cloud_env import OBSERVATION_KEYS
 from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS, robotics_task
 from lerobot_ximitator.envs.x_robotics import XRoboticsEnv
+from lerobot_ximitator.features import DATASET_SIDECAR
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.presets import ADROIT_HAND_JOINTS, ENV_CAMERAS
 from lerobot_ximitator.pose import pose9d_from_matrix_np
 
 ALL_TASKS = [(family, name) for family, table in ROBOTICS_TASKS.items() for name in table]
@@ -206,7 +208,7 @@ def test_recording_replays_bit_exactly(tmp_path, family, task, fps, robot, targe
     )
     summary = record(cfg)
     assert summary.kept == {task: 2}
-    side = json.loads((root / "meta" / "x_metaworld.json").read_text())
+    side = json.loads((root / DATASET_SIDECAR).read_text())
     assert side["env_type"] == f"x_{family}" and side["fps"] == fps and side["targets"] == {task: [target]}
     ds = LeRobotDataset(f"local/{family}", root=root)
     assert ds.fps == fps and ds.meta.robot_type == robot

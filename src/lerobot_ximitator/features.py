@@ -14,5 +14,10 @@ OBJECT_POSE = "observation.object_pose"
 
 A training target of X- policies, never a policy input (no pose estimator runs at inference)."""
 
-OBSERVATION_SIDECAR = "meta/x_metaworld.json"
-"""File, relative to a dataset root, where the recorder writes its observation settings and arguments."""
+DATASET_SIDECAR = "meta/ximitator.json"
+"""File, relative to a dataset root, where this package's writers (recorder, converter) store what our
+policies need besides LeRobot's metadata: the observation settings, the env, the tasks and targets, and
+each episode's reset seed."""
+
+LEGACY_DATASET_SIDECARS: tuple[str, ...] = ("meta/x_metaworld.json",)
+"""Older names of :data:`DATASET_SIDECAR`, still read (recordings made before the rename)."""

@@ -23,38 +23,8 @@ from lerobot_ximitator.core.background import PendingChunk, PoseJob, pose_genera
 from lerobot_ximitator.core.conditions import CONDS, CascadeCond
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
+from lerobot_ximitator.core.modes import MODES, SampledPoses
 from lerobot_ximitator.pose import POSE_DIM, num_objects
-
-MODES: dict[str, tuple[bool, bool]] = {
-    "bidirectional": (True, True),
-    "past_pose_to_action": (True, False),
-    "past_action_to_pose": (False, True),
-    "sep_aux": (False, False),
-    # hybrid: in training, with probability hybrid_prob per batch, as bidirectional, else as sep_aux;
-    # at inference as sep_aux
-    "hybrid": (True, True),
-    "uni_aux": (False, False),
-    "mba_cascade": (False, False),
-}
-"""``interaction.mode`` -> (the action branch reads the past poses, the pose branch reads the past actions).
-
-A branch that does not read its past is conditioned on F_vis alone (what a row without a past gets).
-The paper's ablations (section 4.3): ``sep_aux`` (shared encoder, two heads on F_vis, no
-interaction), ``hybrid``, ``uni_aux`` (ONE diffusion head over [action, pose] per step, on F_vis)
-and ``mba_cascade`` (the prior work MBA: the pose chunk first, then the actions conditioned on it,
-within one step); the two one-way across-step variants are not in the paper.
-"""
-
-DIFFUSION_HEAD_MODES = ("uni_aux", "mba_cascade")
-"""Modes that replace or feed the base's action head, so need a diffusion action head (x_dp3, x_rise)."""
-
-
-@dataclass
-class SampledPoses:
-    """The pose chunk (B, H, pose_dim), already sampled with the actions (uni_aux, mba_cascade): the
-    "context" such a mode hands to the pose branch, which then has nothing left to compute."""
-
-    poses: Tensor
 
 
 @dataclass
@@ -87,7 +57,7 @@ class InteractionConfig:
         condition_dim_feedforward: feed-forward width of those layers ("concat"); None = the base's
             d_model. (ACT's FFN width would make X-ACT 1.30x ACT's parameters at the CPU preset;
             d_model keeps it at 1.19x: benchmarks/results/x_act_vs_act.txt.)
-        mode: which past conditions which branch (see :data:`MODES`): "bidirectional" (the method),
+        mode: which past conditions which branch (:data:`~.modes.MODES`): "bidirectional" (the method),
             "past_pose_to_action" / "past_action_to_pose" (one way only), "sep_aux" (neither: both
             heads on F_vis, the pose head an auxiliary task), "hybrid" (each training batch, with
             probability ``hybrid_prob``, as bidirectional, otherwise as sep_aux; inference as sep_aux,
@@ -252,14 +222,15 @@ class PoseActionInteraction(nn.Module):
                 f"interaction.fusion={config.fusion!r}: expected one of {sorted(CONDS)} (a policy config resolves "
                 "None to its own default in __post_init__)"
             )
+        self.mode = MODES[config.mode]  # the strategy of interaction.mode (a plain object, no weights)
         # uni_aux has no pose head and no phi: the (widened) action head predicts the poses too.
         self.cond = self.pose_head = self.cascade = None
-        if config.mode != "uni_aux":
+        if self.mode.has_pose_head:
             self.cond = CONDS[config.fusion].from_config(
                 config, action_dim, pose_dim, feature_dim, n_heads=n_heads, dropout=dropout
             )
             self.pose_head = DiffusionChunkHead(pose_dim, horizon, self.cond.pose_cond_dim, config.pose_head)
-        if config.mode == "mba_cascade":
+        if self.mode.has_cascade:
             self.cascade = CascadeCond(feature_dim, horizon, pose_dim, config.cascade_hidden_dim)
         self.register_buffer(
             "pose_noise_std",
@@ -402,14 +373,10 @@ class PoseActionInteraction(nn.Module):
     def gate(self, has_past: Tensor, training: bool) -> tuple[Tensor, Tensor]:
         """(B,) has_past -> the flags each branch's Cond gets under ``interaction.mode``: (action, pose).
 
-        A branch whose mode reads no past sees no past (F_vis alone). "hybrid" draws one coin per
-        training batch (the global RNG): with probability ``hybrid_prob`` both branches read their
-        past, otherwise neither; at inference neither (call once per batch / chunk).
+        A branch whose mode reads no past sees no past (F_vis alone); "hybrid" draws one coin per
+        training batch (:meth:`~.modes.InteractionMode.gate`; call once per batch / chunk).
         """
-        reads_poses, reads_actions = MODES[self.config.mode]
-        if self.config.mode == "hybrid":
-            reads_poses = reads_actions = training and bool(torch.rand(()) < self.config.hybrid_prob)
-        return has_past & reads_poses, has_past & reads_actions
+        return self.mode.gate(has_past, training, self.config.hybrid_prob)
 
     def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past).

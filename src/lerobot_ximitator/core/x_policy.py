@@ -15,7 +15,7 @@ inference loop around the base's chunk prediction: read the history, predict the
 start the pose branch (in the background unless ``interaction.async_pose_branch`` is off), keep the
 executed steps of both as the next condition, and report ``current_pose``.
 
-Time indexing (``../shared/DESIGN.md``): a chunk predicted at frame t covers frames
+Time indexing (docs/design.md, "Time indexing"): a chunk predicted at frame t covers frames
 ``t + target_start .. t + target_start + H - 1`` with ``target_start = 1 - n_obs_steps``; the
 executed steps are frames ``t .. t + K - 1``; the condition of the chunk at t is frames
 ``t - N .. t - 1``, and it exists ("has past") only once N steps of the episode have been executed,
@@ -27,20 +27,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import torch
 from lerobot.configs.types import PolicyFeature
 from lerobot.utils.constants import ACTION
 from torch import Tensor
 
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
-from lerobot_ximitator.core.interaction import (
-    DIFFUSION_HEAD_MODES,
-    MODES,
-    ChunkWindow,
-    InteractionConfig,
-    PoseActionInteraction,
-    SampledPoses,
-)
+from lerobot_ximitator.core.interaction import ChunkWindow, InteractionConfig, PoseActionInteraction
+from lerobot_ximitator.core.modes import MODES
 from lerobot_ximitator.core.validation import check_finite
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.pose import num_objects
@@ -80,11 +73,11 @@ class InteractionConfigMixin:
                 f"{self.interaction.fusion!r}"
             )
         self.interaction.validate(self.horizon)
-        if self.interaction.mode in DIFFUSION_HEAD_MODES and not self.diffusion_action_head:
+        if MODES[self.interaction.mode].needs_diffusion_action_head and not self.diffusion_action_head:
             raise ValueError(
                 f"{self.type} does not support interaction.mode={self.interaction.mode!r}: it needs a diffusion "
                 f"action head (x_dp3, x_rise); {self.type} supports "
-                f"{sorted(m for m in MODES if m not in DIFFUSION_HEAD_MODES)}"
+                f"{sorted(name for name, m in MODES.items() if not m.needs_diffusion_action_head)}"
             )
 
     @property
@@ -254,19 +247,18 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
     """
 
     def _build_interaction(self, feature_dim: int) -> None:
-        """The interaction module over a (B, feature_dim) action condition; for ``uni_aux`` the action
-        head is rebuilt over [action, pose] per step (one head, ``action_dim + pose_dim`` wide)."""
+        """The interaction module over a (B, feature_dim) action condition; a mode that widens the action
+        head (uni_aux: [action, pose] per step) gets the base's action head rebuilt at that width."""
         cfg = self.config
         self.interaction = PoseActionInteraction(
             cfg.interaction, self.action_dim, cfg.pose_dim, feature_dim, cfg.horizon
         )
-        if cfg.interaction.mode == "uni_aux":
-            self.action_head = DiffusionChunkHead(
-                self.action_dim + cfg.pose_dim, cfg.horizon, feature_dim, cfg.action_head
-            )
+        width = self.interaction.mode.action_head_dim(self.action_dim, cfg.pose_dim)
+        if width != self.action_dim:
+            self.action_head = DiffusionChunkHead(width, cfg.horizon, feature_dim, cfg.action_head)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """Joint loss L = L_action + lambda * L_pose (uni_aux: the one head's loss over both).
+        """Joint loss L = L_action + lambda * L_pose, as ``interaction.mode`` defines it (:mod:`~.modes`).
 
         batch: the base's observations ((B, n_obs, ...) per key), ``action`` and
         ``observation.object_pose`` over the window ``[t - N, t + 1 - n_obs + H)`` (B, W, D) and their
@@ -275,28 +267,7 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
         chunks = self.split_training_batch(batch, self.config.do_mask_loss_for_padding)
         check_finite(batch, self.config.observation_keys)
         f_vis = self.encode(batch)
-        mode = self.interaction.config.mode
-        if mode == "uni_aux":
-            target = torch.cat([chunks.target_actions, chunks.target_poses], dim=-1)
-            valid = None if chunks.valid_actions is None else chunks.valid_actions & chunks.valid_poses
-            per_dim = self.action_head.loss(target, self.base_condition(f_vis), valid, per_dim=True)
-            loss_action, loss_pose = (
-                per_dim[:, : self.action_dim].mean(1),
-                per_dim[:, self.action_dim :].mean(1),
-            )
-            loss = per_dim.mean(1)
-        else:
-            cond_action, cond_pose = self.interaction.training_conditions(
-                f_vis, chunks.past_actions, chunks.past_poses, chunks.action_has_past,
-                pose_has_past=chunks.pose_has_past,
-            )  # fmt: skip
-            if mode == "mba_cascade":  # as MBA: the pose head's own sample feeds the action head
-                cond_action = self.interaction.cascade(
-                    cond_action, self.interaction.pose_head.sample(cond_pose)
-                )
-            loss_action = self.action_head.loss(chunks.target_actions, cond_action, chunks.valid_actions)
-            loss_pose = self.interaction.pose_head.loss(chunks.target_poses, cond_pose, chunks.valid_poses)
-            loss = self.interaction.joint_loss(loss_action, loss_pose)
+        loss, loss_action, loss_pose = self.interaction.mode.diffusion_loss(self, f_vis, chunks)
         info = {"loss_action": loss_action.mean().item(), "loss_pose": loss_pose.mean().item()}
         return self._reduce(loss, reduction), info
 
@@ -308,21 +279,8 @@ class DiffusionInteractionMixin(InteractionPolicyMixin):
         has_past: Tensor,
         noise: Tensor | None = None,
     ) -> tuple[Tensor, Any]:
-        """Action chunk (B, H, Da), and F_vis for the pose branch (or the poses, where already sampled).
-
-        The action head depends only on F_vis and the PAST poses, so the pose head is not on the
-        action's critical path: the core samples it from F_vis afterwards, in the background.
-        uni_aux samples actions and poses together (``noise``: (B, H, Da + 9n)); mba_cascade samples
-        the poses first, on the critical path, as MBA does.
-        """
-        f_vis = self.encode(obs)
-        inter = self.interaction
-        if inter.config.mode == "uni_aux":
-            joint = self.action_head.sample(self.base_condition(f_vis), noise=noise)
-            return joint[..., : self.action_dim], SampledPoses(joint[..., self.action_dim :])
-        cond_action = inter.action_condition(f_vis, past_poses, has_past)
-        if inter.config.mode == "mba_cascade":  # has_past is all False here: no across-step history
-            poses = inter.pose_head.sample(inter.pose_condition(f_vis, past_actions, has_past))
-            actions = self.action_head.sample(inter.cascade(cond_action, poses), noise=noise)
-            return actions, SampledPoses(poses)
-        return self.action_head.sample(cond_action, noise=noise), f_vis
+        """Action chunk (B, H, Da), and F_vis for the pose branch (or the poses, where the mode sampled
+        them already: :meth:`~.modes.InteractionMode.diffusion_sample`)."""
+        return self.interaction.mode.diffusion_sample(
+            self, self.encode(obs), past_actions, past_poses, has_past, noise
+        )

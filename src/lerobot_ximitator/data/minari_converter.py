@@ -1,4 +1,5 @@
-"""``lerobot-ximitator-convert-minari``: a Minari Adroit dataset (D4RL demos) -> a LeRobotDataset like the recorder's.
+"""A Minari Adroit dataset (D4RL demos) -> a LeRobotDataset like the recorder's (the library of
+``lerobot-ximitator-convert-minari``, :mod:`lerobot_ximitator.cli.convert_minari`).
 
 The standard Adroit demonstrations are D4RL's (``D4RL/door/expert-v2``, ``D4RL/door/human-v2``, ...,
 distributed by Minari). They hold the env's own low-dimensional observations, not point clouds, so each
@@ -22,7 +23,7 @@ Either way the env's own observation after each recorded action is compared with
 (``--check_observations``): a dataset made with another version of the env, or one that cannot be
 replayed, fails at the first frame that differs instead of giving wrong point clouds. Success is the
 env's ``info["success"]`` after each recorded action; ``--success_only=true`` (default) keeps only the
-episodes that reach it. The output is written atomically (:class:`~.recorder.DatasetWriter`): an error
+episodes that reach it. The output is written atomically (:class:`~.writer.DatasetWriter`): an error
 or Ctrl-C leaves the root as it was.
 
 Getting the real datasets needs internet, once::
@@ -33,29 +34,27 @@ Getting the real datasets needs internet, once::
         --dataset.repo_id=local/adroit_door --dataset.root=data/adroit_door --dataset.image_mode=none
 """
 
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from __future__ import annotations
 
-import contextlib  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from lerobot_ximitator.data.recorder import (  # noqa: E402
+from lerobot_ximitator.data.writer import (
     DatasetWriter,
     RecordDatasetConfig,
-    _frame,
     dataset_features,
+    dataset_frame,
     push_dataset,
-    run_cli,
+    resolve_root,
 )
-from lerobot_ximitator.envs.families import env_family  # noqa: E402
-from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS, RoboticsTask, robotics_task  # noqa: E402
-from lerobot_ximitator.envs.x_robotics_config import AdroitObservationConfig  # noqa: E402
+from lerobot_ximitator.envs.families import env_family
+from lerobot_ximitator.envs.robotics_tasks import ROBOTICS_TASKS, RoboticsTask, robotics_task
+from lerobot_ximitator.envs.x_robotics_config import AdroitObservationConfig
 
 REPLAY_MODES = ("auto", "state", "actions")
 _PER_STEP_STATE = ("qpos", "qvel", "hand_qpos", "palm_pos")
@@ -214,7 +213,7 @@ def replay_episode(env: Any, episode: Any, seed: int | None, cfg: ConvertConfig,
         if mode == "state" and t > 0:
             env.sim.set_env_state(_state_at(states, t))
         obs = env.observe()
-        frames.append(_frame(obs, env.object_pose, actions[t], env.task_description, with_image))
+        frames.append(dataset_frame(obs, env.object_pose, actions[t], env.task_description, with_image))
         _, _, _, _, info = env.sim.step(actions[t])
         success = success or bool(info.get(key, False))
         if cfg.check_observations:
@@ -226,8 +225,6 @@ def replay_episode(env: Any, episode: Any, seed: int | None, cfg: ConvertConfig,
 def convert(cfg: ConvertConfig) -> ConvertSummary:
     """Convert ``cfg.dataset_id`` into a LeRobotDataset at ``cfg.dataset.root`` (see the module docstring)."""
     from tqdm import tqdm
-
-    from lerobot_ximitator.data.recorder import _resolve_root
 
     data = load_minari_dataset(cfg.dataset_id)
     task = robotics_task("adroit", cfg.task) if cfg.task else task_of_dataset(data)
@@ -244,7 +241,7 @@ def convert(cfg: ConvertConfig) -> ConvertSummary:
     family = env_family("adroit")
     with_image = cfg.dataset.image_mode != "none"
     features = dataset_features(cfg.obs, cfg.dataset.image_mode, task.num_targets, task.action_names)
-    root = _resolve_root(cfg.dataset)
+    root = resolve_root(cfg.dataset)
     env = family.make_env(task.name, cfg.obs, None)
     kept, rejected = 0, 0
     converted: list[dict[str, Any]] = []
@@ -309,24 +306,3 @@ def convert(cfg: ConvertConfig) -> ConvertSummary:
     if cfg.push_to_hub:
         push_dataset(cfg.dataset.repo_id, root, private=cfg.private)
     return summary
-
-
-def _convert_cli(cfg: ConvertConfig) -> ConvertSummary:
-    with contextlib.suppress(Exception):
-        from datasets.utils.logging import disable_progress_bar
-
-        disable_progress_bar()
-    summary = convert(cfg)
-    print(summary.format())
-    return summary
-
-
-def main() -> None:
-    """Console entry point ``lerobot-ximitator-convert-minari`` (``--help`` lists every option)."""
-    from lerobot.configs import parser
-
-    run_cli(parser.wrap()(_convert_cli))
-
-
-if __name__ == "__main__":
-    main()

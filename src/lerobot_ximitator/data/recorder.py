@@ -1,4 +1,5 @@
-"""``lerobot-ximitator-record``: record scripted-expert demos (MetaWorld, Fetch, Adroit door) as a LeRobotDataset v3.
+"""Recording scripted-expert demos (MetaWorld, Fetch, Adroit door) as a LeRobotDataset v3 (the library of
+``lerobot-ximitator-record``, :mod:`lerobot_ximitator.cli.record`).
 
 Every frame goes through the same env and observation builder as ``--env.type=x_metaworld`` (or, with
 ``--env=fetch`` / ``--env=adroit``, ``--env.type=x_fetch`` / ``x_adroit``; :mod:`lerobot_ximitator.envs.families`), so a policy trained on
@@ -17,15 +18,10 @@ the recording sees the same point clouds, images and states at evaluation time. 
 (the env's success at any step); an episode stops ``--steps_after_success`` steps after its
 first success or at the step cap. Attempt ``k`` of a task is reset with seed ``--seed + k`` (attempts
 that fail consume their seed), so a recording is a function of its arguments; the sidecar
-``meta/x_metaworld.json`` lists, per kept ``episode_index``, its task and reset seed (``"episodes"``).
+``meta/ximitator.json`` lists, per kept ``episode_index``, its task and reset seed (``"episodes"``).
 
-The dataset is written to a temporary sibling ``.<name>.recording-<pid>-<id>`` of ``--dataset.root`` and
-renamed into place only after ``finalize()``; an exception or Ctrl-C leaves nothing at the root and
-removes the temporary folder. With ``--overwrite=true`` the old dataset is first renamed aside to
-``.<name>.old-<pid>-<id>``; the install commits when the new one is renamed to the root. Ctrl-C between
-the two renames puts the old one back at once; a hard kill there (SIGKILL, power loss) leaves the old one
-aside, and the next recording into the same root puts it back first (:func:`recover_interrupted_install`,
-also callable by hand). Either the old or the new dataset ends up at the root, never neither.
+The dataset is written atomically (:class:`~.writer.DatasetWriter`): an interrupted recording leaves
+either the old or the new dataset at ``--dataset.root``, never a half-written one.
 
 Example::
 
@@ -40,66 +36,26 @@ Adroit hammer, pen and relocate have no scripted expert here: their demos (and D
 from ``lerobot-ximitator-convert-minari``.
 """
 
-import os
+from __future__ import annotations
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
-import contextlib  # noqa: E402
-import json  # noqa: E402
-import re  # noqa: E402
-import shutil  # noqa: E402
-import time  # noqa: E402
-import uuid  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from lerobot_ximitator.envs.families import env_family  # noqa: E402
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
-from lerobot_ximitator.envs.x_robotics_config import (  # noqa: E402
-    AdroitObservationConfig,
-    FetchObservationConfig,
+from lerobot_ximitator.data.writer import (
+    DatasetWriter,
+    RecordDatasetConfig,
+    dataset_features,
+    dataset_frame,
+    push_dataset,
+    resolve_root,
 )
-from lerobot_ximitator.features import OBJECT_POSE, OBSERVATION_SIDECAR, POINT_CLOUD  # noqa: E402
-from lerobot_ximitator.pose import POSE_DIM, pose_feature_names  # noqa: E402
-
-ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
-"""MetaWorld's (and Fetch's) action entries; Adroit's are its actuated joints."""
-SIDECAR = OBSERVATION_SIDECAR
-IMAGE = "observation.image"
-"""The one image of a recording without ``--obs.cameras`` (LeRobot's ``OBS_IMAGE``)."""
-IMAGES = "observation.images"
-"""Prefix of the per-camera images with ``--obs.cameras`` (LeRobot's ``OBS_IMAGES``)."""
-
-
-def image_keys(obs: ObservationConfig) -> list[str]:
-    """Dataset keys of the images: ``observation.images.<camera>`` per camera, or ``observation.image``."""
-    return [f"{IMAGES}.{cam}" for cam in obs.cameras] if obs.cameras else [IMAGE]
-
-
-@dataclass
-class RecordDatasetConfig:
-    """Where and how the dataset is written.
-
-    Attributes:
-        repo_id: dataset id (``user/name``), also the Hub repo for ``--push_to_hub``.
-        root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``. Must not exist or be empty
-            (unless ``--overwrite=true``).
-        image_mode: ``video`` (mp4, LeRobot's default), ``image`` (PNG per frame) or ``none`` (no
-            ``observation.image`` / ``observation.images.*`` feature, fastest).
-        vcodec: video codec for ``image_mode=video`` (LeRobot's default ``libsvtav1``; ``h264`` also works).
-        streaming_encoding: encode video while recording instead of from PNGs at each episode's end.
-        image_writer_threads: threads writing PNG frames in the background (0: synchronous).
-    """
-
-    repo_id: str = "local/x_metaworld"
-    root: str | None = None
-    image_mode: str = "video"
-    vcodec: str = "libsvtav1"
-    streaming_encoding: bool = False
-    image_writer_threads: int = 0
+from lerobot_ximitator.envs.families import env_family
+from lerobot_ximitator.envs.x_robotics_config import AdroitObservationConfig, FetchObservationConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 
 
 @dataclass
@@ -229,60 +185,6 @@ class RecordSummary:
         return "\n".join(lines)
 
 
-# --------------------------------------------------------------------------------------
-# Features and episodes
-# --------------------------------------------------------------------------------------
-
-
-def dataset_features(
-    obs: ObservationConfig, image_mode: str, n_objects: int, action_names: list[str] | None = None
-) -> dict[str, dict[str, Any]]:
-    """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame, ``image_mode``
-    ``video|image|none``, actions named ``action_names``; default MetaWorld's four)."""
-    o = obs
-    action_names = list(action_names or ACTION_NAMES)
-    feats: dict[str, dict[str, Any]] = {
-        POINT_CLOUD: {
-            "dtype": "float32",
-            "shape": (o.num_points, o.point_dim),
-            "names": o.point_names,
-        },
-        "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
-        OBJECT_POSE: {
-            "dtype": "float32",
-            "shape": (POSE_DIM * n_objects,),
-            "names": pose_feature_names(n_objects, frame="world"),
-        },
-        "action": {"dtype": "float32", "shape": (len(action_names),), "names": action_names},
-    }
-    if image_mode != "none":
-        for key in image_keys(o):
-            feats[key] = {
-                "dtype": image_mode,
-                "shape": (o.image_height, o.image_width, 3),
-                "names": ["height", "width", "channels"],
-            }
-    return feats
-
-
-def _frame(obs: dict[str, Any], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool) -> dict:
-    frame = {
-        POINT_CLOUD: obs["point_cloud"],
-        "observation.state": obs["agent_pos"],
-        OBJECT_POSE: pose,
-        "action": action,
-        "task": task,
-    }
-    if with_image:
-        pixels = obs["pixels"]
-        if isinstance(pixels, dict):  # --obs.cameras: {camera: (H, W, 3)}
-            for cam, image in pixels.items():
-                frame[f"{IMAGES}.{cam}"] = image
-        else:
-            frame[IMAGE] = pixels
-    return frame
-
-
 def run_expert_episode(
     env: Any, policy: Any, seed: int, steps_after_success: int, with_image: bool = True
 ) -> tuple[bool, list[dict]]:
@@ -301,7 +203,7 @@ def run_expert_episode(
     cap = env._max_episode_steps
     for t in range(cap):
         action = np.clip(np.asarray(policy.get_action(env.raw_obs), dtype=np.float32), -1.0, 1.0)
-        frames.append(_frame(obs, info["object_pose"], action, env.task_description, with_image))
+        frames.append(dataset_frame(obs, info["object_pose"], action, env.task_description, with_image))
         obs, _, _, truncated, info = env.step(action)
         if success_at is None and info["is_success"]:
             success_at = t
@@ -310,285 +212,6 @@ def run_expert_episode(
         if truncated:
             break
     return success_at is not None, frames
-
-
-# --------------------------------------------------------------------------------------
-# Atomic output
-# --------------------------------------------------------------------------------------
-
-
-def _resolve_root(dataset: RecordDatasetConfig) -> Path:
-    """The dataset folder: ``dataset.root``, or ``$HF_LEROBOT_HOME/<repo_id>``."""
-    if dataset.root is not None:
-        return Path(dataset.root).expanduser().absolute()
-    from lerobot.utils.constants import HF_LEROBOT_HOME
-
-    return (Path(HF_LEROBOT_HOME) / dataset.repo_id).absolute()
-
-
-def _check_root(root: Path, overwrite: bool) -> None:
-    if root.exists() and not root.is_dir():
-        raise FileExistsError(f"--dataset.root {root} exists and is not a directory")
-    if root.is_dir() and any(root.iterdir()) and not overwrite:
-        raise FileExistsError(
-            f"--dataset.root {root} exists and is not empty; pass --overwrite=true to replace it, "
-            "or choose another root."
-        )
-
-
-_TOKEN = re.compile(r"^(?P<pid>\d+)-(?P<hex>[0-9a-f]+)$")
-
-
-def _new_token() -> str:
-    """``<pid>-<random hex>``: names one recording's temporary and set-aside folders (paired by it)."""
-    return f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
-
-
-def _recording_dir(root: Path, token: str) -> Path:
-    return root.parent / f".{root.name}.recording-{token}"
-
-
-def _aside_dir(root: Path, token: str) -> Path:
-    return root.parent / f".{root.name}.old-{token}"
-
-
-def _siblings(root: Path, kind: str) -> dict[str, Path]:
-    """``{token: path}`` of the ``.<name>.<kind>-<token>`` folders next to ``root``."""
-    prefix = f".{root.name}.{kind}-"
-    if not root.parent.is_dir():
-        return {}
-    return {p.name[len(prefix) :]: p for p in sorted(root.parent.glob(prefix + "*"))}
-
-
-def _owner_alive(token: str) -> bool:
-    """True if the process that made ``token`` is another process that still runs (leave its folders)."""
-    m = _TOKEN.match(token)
-    if m is None:
-        return False
-    pid = int(m.group("pid"))
-    if pid == os.getpid():
-        return False  # ours, from an earlier call in this process that could not clean up
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # exists, owned by someone else
-    return True
-
-
-def _is_empty_or_absent(root: Path) -> bool:
-    return not root.exists() or (root.is_dir() and not any(root.iterdir()))
-
-
-def recover_interrupted_install(root: Path | str) -> list[str]:
-    """Undo what a recording killed during :func:`_install` left next to ``root``; returns what was done.
-
-    An install commits when the new dataset is renamed to ``root``. So, for each set-aside old dataset
-    ``.<name>.old-<token>`` whose owner process is gone: if ``root`` is absent (or an empty folder) the
-    install did not commit, and the old dataset is moved back to ``root``; if ``root`` is there, it did,
-    and the set-aside copy is deleted. Temporary ``.<name>.recording-<token>`` folders of dead processes
-    (unfinished or never installed) are deleted. Folders of processes that still run are left alone.
-    """
-    root = Path(root).expanduser().absolute()
-    done: list[str] = []
-    recordings = _siblings(root, "recording")
-    for token, old in _siblings(root, "old").items():
-        if _owner_alive(token):
-            continue
-        if _is_empty_or_absent(root):
-            if root.is_dir():
-                root.rmdir()
-            os.replace(old, root)
-            done.append(
-                f"restored the previous dataset {root} from {old.name}: a recording with --overwrite=true "
-                "was killed while replacing it, so its new dataset was never installed"
-            )
-        else:
-            shutil.rmtree(old, ignore_errors=True)
-            done.append(
-                f"removed {old.name}, the replaced copy of {root} that a killed recording left behind"
-            )
-    for token, tmp in recordings.items():
-        if _owner_alive(token) or not tmp.exists():
-            continue
-        shutil.rmtree(tmp, ignore_errors=True)
-        done.append(f"removed {tmp.name}, the unfinished recording of a killed process")
-    return done
-
-
-def _install(tmp: Path, root: Path, overwrite: bool, token: str) -> None:
-    """Move the finished dataset ``tmp`` to ``root`` (replacing an empty or, if allowed, an old one).
-
-    Replacing takes two renames (old -> ``.<name>.old-<token>``, ``tmp`` -> root). If anything, Ctrl-C
-    included, interrupts the second, the old one is renamed back before the exception propagates; a
-    hard kill between them is undone by the next :func:`recover_interrupted_install`.
-    """
-    _check_root(root, overwrite)  # again: something may have appeared there while recording
-    if root.is_dir() and not any(root.iterdir()):
-        root.rmdir()
-    if not root.exists():
-        os.replace(tmp, root)
-        return
-    old = _aside_dir(root, token)
-    os.replace(root, old)
-    try:
-        os.replace(tmp, root)
-    except BaseException:
-        # Not committed: put the old dataset back (if this fails too, recovery does it next run).
-        os.replace(old, root)
-        raise
-    # Committed. A kill during the removal leaves a copy that recovery deletes later.
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def temp_dirs_for(root: Path) -> list[Path]:
-    """Temporary folders (unfinished recordings, set-aside old datasets) that recordings into ``root`` use."""
-    return sorted([*_siblings(root, "recording").values(), *_siblings(root, "old").values()])
-
-
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON so that ``path`` holds either nothing or the whole file (write aside, then rename)."""
-    part = path.with_name(path.name + ".part")
-    part.write_text(json.dumps(obj, indent=2))
-    os.replace(part, path)
-
-
-def _hub_offline() -> bool:
-    from huggingface_hub import constants
-
-    env = os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
-    return env or bool(getattr(constants, "HF_HUB_OFFLINE", False))
-
-
-def push_dataset(repo_id: str, root: Path, private: bool = False) -> None:
-    """Push a finished local dataset to the Hub; raises RuntimeError (local copy untouched) on failure."""
-    later = (
-        f"The local dataset is kept at {root}. Push it later, online, with:\n"
-        f'  python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset; '
-        f"LeRobotDataset('{repo_id}', root='{root}').push_to_hub()\""
-    )
-    if _hub_offline():
-        raise RuntimeError(f"Cannot push to the Hub: HF_HUB_OFFLINE is set. {later}")
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from lerobot_ximitator.hub import dataset_card_kwargs
-
-    try:
-        LeRobotDataset(repo_id, root=root).push_to_hub(private=private, **dataset_card_kwargs(root, repo_id))
-    except Exception as e:  # network, auth, ...
-        raise RuntimeError(f"Pushing {repo_id} to the Hub failed ({type(e).__name__}: {e}). {later}") from e
-
-
-# --------------------------------------------------------------------------------------
-# Recording
-# --------------------------------------------------------------------------------------
-
-
-class DatasetWriter:
-    """Writes a LeRobotDataset so that ``root`` ends up holding either the whole new dataset or what it had.
-
-    Use as a context manager. Entering undoes what an earlier, killed writer into the same root left
-    (:func:`recover_interrupted_install`; the messages are in ``recovered``), raises FileExistsError if the
-    root is occupied (and not ``overwrite``), and creates the dataset in a temporary sibling of the root.
-    :meth:`add_episode` adds one episode; :meth:`commit` finalizes it, writes the sidecar and installs it
-    at the root. Leaving the block without a commit (an exception, Ctrl-C) removes the temporary folder
-    and leaves the root as it was. Used by the recorder and by the Minari converter.
-
-    Args:
-        root: final dataset folder.
-        dataset: output settings (repo id, image mode, codec, writer threads).
-        fps: dataset fps (the env family's control rate).
-        features: LeRobotDataset feature spec (:func:`dataset_features`).
-        robot_type: the dataset's ``robot_type``.
-        overwrite: replace a non-empty ``root``.
-    """
-
-    def __init__(
-        self,
-        root: Path,
-        dataset: RecordDatasetConfig,
-        fps: int,
-        features: dict[str, dict[str, Any]],
-        robot_type: str,
-        overwrite: bool = False,
-    ) -> None:
-        self.root, self.cfg, self.fps, self.features = root, dataset, fps, features
-        self.robot_type, self.overwrite = robot_type, overwrite
-        self.recovered: list[str] = []
-        self.token = _new_token()
-        self.tmp = _recording_dir(root, self.token)
-        self.ds: Any = None
-        self.installed = False
-        self.episodes = 0
-        self.frames = 0
-
-    def __enter__(self) -> "DatasetWriter":
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-        self.recovered = recover_interrupted_install(self.root)
-        for message in self.recovered:
-            print(f"Recovered: {message}")
-        _check_root(self.root, self.overwrite)
-        self.root.parent.mkdir(parents=True, exist_ok=True)
-        with_image = self.cfg.image_mode != "none"
-        create_kwargs: dict[str, Any] = {}
-        if self.cfg.image_mode == "video":
-            from lerobot.configs.video import RGBEncoderConfig
-
-            create_kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec=self.cfg.vcodec)
-            create_kwargs["streaming_encoding"] = self.cfg.streaming_encoding
-        try:
-            self.ds = LeRobotDataset.create(
-                repo_id=self.cfg.repo_id,
-                fps=self.fps,
-                features=self.features,
-                root=self.tmp,
-                robot_type=self.robot_type,
-                use_videos=self.cfg.image_mode == "video",
-                image_writer_threads=self.cfg.image_writer_threads if with_image else 0,
-                **create_kwargs,
-            )
-        except BaseException:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            raise
-        return self
-
-    def add_episode(self, frames: list[dict]) -> int:
-        """Add one episode's frames; returns its ``episode_index``."""
-        for frame in frames:
-            self.ds.add_frame(frame)
-        self.ds.save_episode()
-        self.episodes += 1
-        self.frames += len(frames)
-        return self.episodes - 1
-
-    def commit(self, sidecar: dict[str, Any]) -> None:
-        """Finalize, write ``sidecar`` to ``meta/x_metaworld.json`` and install the dataset at the root."""
-        if self.frames == 0:
-            raise RuntimeError("No episode to write: nothing was installed.")
-        self.ds.finalize()
-        _write_json_atomic(self.tmp / SIDECAR, sidecar)
-        images = self.tmp / "images"
-        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
-            shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind
-        _install(self.tmp, self.root, self.overwrite, self.token)
-        self.installed = True
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if not self.installed:
-            if self.ds is not None:
-                # Finalize the half-written copy now, so its writer's __del__ cannot recreate files later.
-                with contextlib.suppress(Exception):
-                    self.ds.finalize()
-            shutil.rmtree(self.tmp, ignore_errors=True)
-        if exc_type is KeyboardInterrupt:
-            if self.installed:
-                print(f"\nInterrupted after the new dataset was installed at {self.root}.")
-            else:
-                print(
-                    f"\nInterrupted: nothing was written to {self.root}; what was there before is unchanged."
-                )
 
 
 def record(cfg: RecordConfig) -> RecordSummary:
@@ -616,7 +239,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
         raise ValueError(f"All tasks of one dataset must have the same actions; got {actions}")
     experts = {t: family.make_expert(t) for t in tasks}  # before any file is touched: raises if none
     n_objects = next(iter(counts.values()))
-    root = _resolve_root(cfg.dataset)
+    root = resolve_root(cfg.dataset)
     with_image = cfg.dataset.image_mode != "none"
     episodes: list[dict[str, Any]] = []
     kept = dict.fromkeys(tasks, 0)
@@ -688,69 +311,3 @@ def record(cfg: RecordConfig) -> RecordSummary:
         push_dataset(cfg.dataset.repo_id, root, private=cfg.private)
         summary.pushed = True
     return summary
-
-
-def _record_cli(cfg: RecordConfig) -> RecordSummary:
-    with contextlib.suppress(Exception):  # the per-episode "Map: ..." bars of `datasets` drown our own
-        from datasets.utils.logging import disable_progress_bar
-
-        disable_progress_bar()
-    summary = record(cfg)
-    print(summary.format())
-    return summary
-
-
-def _env_from_argv(argv: list[str]) -> str:
-    """The value of ``--env`` on the command line (``--env=fetch`` or ``--env fetch``); default metaworld."""
-    for i, arg in enumerate(argv):
-        if arg.startswith("--env="):
-            return arg.split("=", 1)[1].strip()
-        if arg == "--env" and i + 1 < len(argv):
-            return argv[i + 1].strip()
-    return "metaworld"
-
-
-def run_cli(entry: Any) -> None:
-    """Run a draccus entry point (``parser.wrap()(fn)``) with our exit codes: a clear one-line error and
-    exit 1 for bad input (missing files, bad values, failed runs), 2 for unparsable arguments, 130 on
-    Ctrl-C. Shared by the recorder and the Minari converter."""
-    import sys
-
-    from draccus.utils import DraccusException
-
-    try:
-        entry()
-    except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(1)
-    except DraccusException as e:
-        # draccus wraps our configs' ValueErrors ("Couldn't instantiate class ..."): show the reason.
-        cause = e.__cause__ if isinstance(e.__cause__, ValueError) else e
-        print(f"error: {cause}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        sys.exit(130)
-
-
-def main() -> None:
-    """Console entry point ``lerobot-ximitator-record`` (``--help`` lists every option)."""
-    import sys
-
-    from lerobot.configs import parser
-
-    def entry() -> None:
-        env = _env_from_argv(sys.argv[1:])
-        if env not in RECORD_CONFIGS:
-            raise ValueError(f"Unknown env {env!r}; choose one of {list(RECORD_CONFIGS)} (e.g. --env=fetch)")
-        config_class = RECORD_CONFIGS[env]
-
-        def run(cfg: config_class) -> RecordSummary:  # type: ignore[valid-type]
-            return _record_cli(cfg)
-
-        parser.wrap()(run)()
-
-    run_cli(entry)
-
-
-if __name__ == "__main__":
-    main()

@@ -37,6 +37,9 @@ untouched.
 :func:`check_lerobot_compatibility` fails loudly when a LeRobot upgrade moves or changes what an
 adaptation relies on; the test suite calls it. ``LEROBOT_XIMITATOR_FAST_READS=0`` turns the fast
 reads and the frame cache off (the windows stay).
+
+Long on purpose: every adaptation of LeRobot's data loading lives in this module (the frame cache's
+reader aside), so that a LeRobot upgrade is checked, and mended, in one place.
 """
 
 from __future__ import annotations

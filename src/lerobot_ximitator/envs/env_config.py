@@ -9,7 +9,7 @@ from typing import Any
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import OBS_IMAGE, OBS_IMAGES
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 
 
 def set_observation_features(
@@ -58,10 +58,10 @@ class PointCloudEnvConfigMixin:
 
     def get_env_processors(self):
         """Env pre-processor that announces ``obs`` in each transition's ``info``, so a policy trained on
-        differently made observations fails clearly (:mod:`lerobot_ximitator.observation_settings`)."""
+        differently made observations fails clearly (:mod:`lerobot_ximitator.observation.settings`)."""
         from lerobot.processor import PolicyProcessorPipeline
 
-        from lerobot_ximitator.observation_settings import ObservationSettingsInfoStep
+        from lerobot_ximitator.observation.settings import ObservationSettingsInfoStep
 
         return (
             PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),

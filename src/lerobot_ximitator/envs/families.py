@@ -9,16 +9,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, FAMILY_ROBOT, robotics_task, robotics_tasks
 from lerobot_ximitator.envs.tasks import (
     TASK_TARGETS,
     XMETAWORLD_FPS,
-    TargetSpec,
     default_episode_length,
     expert_policy_name,
     flat_tasks,
 )
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.scene import TargetSpec
 
 
 class EnvFamily:

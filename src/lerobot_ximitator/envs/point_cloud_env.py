@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_ximitator.envs.observation_config import ObservationConfig
+from lerobot_ximitator.observation.config import ObservationConfig
 
 OBSERVATION_KEYS = ("pixels", "point_cloud", "agent_pos")
 """Keys of the env's observation dict (``object_pose`` is deliberately absent)."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lerobot_ximitator.envs.tasks import TargetSpec
+from lerobot_ximitator.observation.scene import TargetSpec
 
 ROBOTICS_FAMILIES: tuple[str, ...] = ("adroit", "fetch")
 
@@ -55,7 +55,7 @@ class RoboticsTask:
         """Names of the action entries: Adroit the actuated joints, Fetch ``dx, dy, dz, gripper``."""
         if self.family == "fetch":
             return ["dx", "dy", "dz", "gripper"]
-        from lerobot_ximitator.envs.observation_config import ADROIT_HAND_JOINTS
+        from lerobot_ximitator.observation.presets import ADROIT_HAND_JOINTS
 
         return [*self.arm_joints, *ADROIT_HAND_JOINTS]
 

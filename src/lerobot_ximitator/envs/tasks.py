@@ -16,9 +16,9 @@ What lives here:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from importlib import resources
-from typing import Literal
+
+from lerobot_ximitator.observation.scene import TargetSpec
 
 XMETAWORLD_FPS: int = 80
 """Frames per second of recordings and of the eval env: one MetaWorld ``step`` is 5 x 2.5 ms = 12.5 ms."""
@@ -32,27 +32,6 @@ _EPISODE_LENGTH_OVERRIDES: dict[str, int] = {
     "peg-insert-side-v3": 300,
     "push-back-v3": 400,
 }
-
-TargetKind = Literal["body", "joint", "geom", "site"]
-
-
-@dataclass(frozen=True)
-class TargetSpec:
-    """One target frame of a task, resolved against the MuJoCo model when an env is built.
-
-    ``kind`` says how ``name`` is looked up:
-
-    * ``"body"``  - the named body's frame (``data.body(name).xpos`` / ``.xmat``);
-    * ``"joint"`` - the frame of the body that the named joint moves (for unnamed bodies);
-    * ``"geom"``  - the frame of the body that owns the named geom (for unnamed bodies);
-    * ``"site"``  - the named site's own frame (``data.site(name)``), used for the reach goal.
-    """
-
-    kind: TargetKind
-    name: str
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.name}"
 
 
 def _b(name: str) -> TargetSpec:

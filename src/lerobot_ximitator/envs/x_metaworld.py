@@ -1,7 +1,7 @@
 """Gymnasium env for ``--env.type=x_metaworld``: MetaWorld v3 with point clouds, for ``lerobot-eval``.
 
 Observation (a dict, batched by the vector env), built by the shared
-:class:`~lerobot_ximitator.envs.observation.ObservationBuilder`:
+:class:`~lerobot_ximitator.envs.metaworld_sim.ObservationBuilder`:
 
 * ``pixels``      uint8 (H, W, 3)   -> ``observation.image``; with ``obs.cameras`` a dict
   ``{camera: uint8 (H, W, 3)}``      -> ``observation.images.<camera>`` (LeRobot's ``preprocess_observation``)
@@ -19,25 +19,20 @@ worker process of an ``AsyncVectorEnv``, never in the parent.
 
 from __future__ import annotations
 
-import os
+from collections.abc import Callable
+from functools import partial
+from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
 
-from collections.abc import Callable  # noqa: E402
-from functools import partial  # noqa: E402
-from typing import Any  # noqa: E402
-
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-from gymnasium import spaces  # noqa: E402
-
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
-from lerobot_ximitator.envs.point_cloud_env import (  # noqa: E402, F401  (re-exported)
+from lerobot_ximitator.envs.point_cloud_env import (  # noqa: F401  (re-exported)
     OBSERVATION_KEYS,
     PointCloudEnv,
     observation_space_for,
 )
-from lerobot_ximitator.envs.tasks import (  # noqa: E402
+from lerobot_ximitator.envs.tasks import (
     XMETAWORLD_FPS,
     check_task,
     default_episode_length,
@@ -45,7 +40,8 @@ from lerobot_ximitator.envs.tasks import (  # noqa: E402
     resolve_tasks,
     task_description,
 )
-from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.pose import POSE_DIM
 
 ACTION_DIM = 4
 """MetaWorld action: end-effector xyz displacement (scaled by 1/100 m) and gripper effort, in [-1, 1]."""
@@ -99,13 +95,13 @@ class XMetaWorldEnv(PointCloudEnv):
         return self.sim
 
     def _make_sim(self) -> tuple[Any, Any]:
-        from lerobot_ximitator.envs.observation import ObservationBuilder, make_metaworld_env
+        from lerobot_ximitator.envs.metaworld_sim import ObservationBuilder, make_metaworld_env
 
         sim = make_metaworld_env(self.task)
         return sim, ObservationBuilder(sim, self.task, self.obs_config)
 
     def _reset_sim(self, seed: int | None) -> np.ndarray:
-        from lerobot_ximitator.envs.observation import reset_metaworld_env
+        from lerobot_ximitator.envs.metaworld_sim import reset_metaworld_env
 
         return reset_metaworld_env(self.sim, seed)
 

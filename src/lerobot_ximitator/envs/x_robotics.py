@@ -1,7 +1,7 @@
 """Gymnasium envs for ``--env.type=x_adroit`` and ``--env.type=x_fetch``: gymnasium-robotics with point clouds.
 
 The same observation as ``x_metaworld`` (:mod:`.x_metaworld`), from the same builder
-(:class:`~.observation.MujocoObservationBuilder`) with the task's table entry (:mod:`.robotics_tasks`):
+(:class:`~lerobot_ximitator.observation.builder.MujocoObservationBuilder`) with the task's table entry (:mod:`.robotics_tasks`):
 
 * ``pixels``      uint8 (H, W, 3), or ``{camera: uint8 (H, W, 3)}`` with ``obs.cameras``
 * ``point_cloud`` float32 (P, 3|6), world frame, cropped and sampled as ``obs`` says
@@ -16,25 +16,21 @@ The simulator is made on the first ``reset()``/``render()`` (inside the worker o
 
 from __future__ import annotations
 
-import os
+import contextlib
+import io
+import warnings
+from collections.abc import Callable
+from functools import partial
+from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
 
-import contextlib  # noqa: E402
-import io  # noqa: E402
-import warnings  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from functools import partial  # noqa: E402
-from typing import Any  # noqa: E402
-
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-from gymnasium import spaces  # noqa: E402
-
-from lerobot_ximitator.envs.observation_config import ObservationConfig  # noqa: E402
-from lerobot_ximitator.envs.point_cloud_env import PointCloudEnv, observation_space_for  # noqa: E402
-from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, RoboticsTask, robotics_tasks  # noqa: E402
-from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
+from lerobot_ximitator.envs.point_cloud_env import PointCloudEnv, observation_space_for
+from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, RoboticsTask, robotics_tasks
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.pose import POSE_DIM
 
 
 def make_robotics_sim(task: RoboticsTask) -> Any:
@@ -51,10 +47,10 @@ def make_robotics_sim(task: RoboticsTask) -> Any:
 
 
 def robotics_scene(sim: Any, task: RoboticsTask):
-    """The :class:`~.observation.Scene` of a :func:`make_robotics_sim` env."""
+    """The :class:`~lerobot_ximitator.observation.scene.Scene` of a :func:`make_robotics_sim` env."""
     import mujoco
 
-    from lerobot_ximitator.envs.observation import Scene
+    from lerobot_ximitator.observation.scene import Scene
 
     if task.family == "fetch":
         # Fetch moves its goal site to the goal only in its render callback; so do we, before each render.
@@ -115,7 +111,7 @@ class XRoboticsEnv(PointCloudEnv):
         )
 
     def _make_sim(self) -> tuple[Any, Any]:
-        from lerobot_ximitator.envs.observation import MujocoObservationBuilder
+        from lerobot_ximitator.observation.builder import MujocoObservationBuilder
 
         sim = make_robotics_sim(self.spec_entry)
         return sim, MujocoObservationBuilder(robotics_scene(sim, self.spec_entry), self.obs_config)

@@ -21,9 +21,9 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
 from lerobot_ximitator.envs.env_config import PointCloudEnvConfigMixin, set_observation_features
-from lerobot_ximitator.envs.observation_config import ObservationConfig
 from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, robotics_tasks
 from lerobot_ximitator.features import POINT_CLOUD
+from lerobot_ximitator.observation.config import ObservationConfig
 
 
 @dataclass

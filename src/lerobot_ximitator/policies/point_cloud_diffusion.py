@@ -32,11 +32,11 @@ from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, DiffusionH
 from lerobot_ximitator.core.ema import ParameterEMA, lerobot_train_is_resuming, training_state_file
 from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.features import POINT_CLOUD
-from lerobot_ximitator.hub import ModelCardMixin
-from lerobot_ximitator.observation_settings import (
+from lerobot_ximitator.observation.settings import (
     adopt_dataset_observation_settings,
     check_observation_settings,
 )
+from lerobot_ximitator.policies.model_card import ModelCardMixin
 
 
 @dataclass
@@ -56,7 +56,7 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
             every optimiser step (lerobot-train calls it), and save/evaluate the EMA weights.
         ema_power, ema_max_decay: EMA warm-up ``decay = min(max_decay, 1 - (1 + step) ** -power)``.
         observation_settings: how the training data's observations were made (camera, crop, points,
-            state...), copied from the dataset's ``meta/x_metaworld.json`` when the policy is built for
+            state...), copied from the dataset's sidecar (``meta/ximitator.json``) when the policy is built for
             training; an env that announces other settings is refused at evaluation. None: unknown.
         check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
         optimizer_*, scheduler_*: AdamW and LeRobot's diffusers LR schedule (``grad_clip_norm`` 0 =

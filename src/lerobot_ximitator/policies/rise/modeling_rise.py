@@ -110,7 +110,7 @@ class ReadoutTransformer(nn.Module):
 def check_point_clouds(points: Tensor) -> None:
     """Raise a ValueError naming the rows of a (B, P, C) batch that have no point to voxelise.
 
-    An env whose crop keeps no point returns P rows of zeros (``envs/observation.py``), which
+    An env whose crop keeps no point returns P rows of zeros (:class:`~lerobot_ximitator.observation.builder.MujocoObservationBuilder`), which
     would voxelise to one voxel at the origin and act on nothing: refused here.
     """
     if points.shape[1] == 0:

@@ -56,7 +56,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
         cache_decoded_frames: decode each training video once and serve frames from memory
             (for small datasets; see docs/datasets.md "Decoded-frame cache").
         observation_settings: how the training data's observations were made (cameras, image size...),
-            from the dataset's ``meta/x_metaworld.json``; an env that announces others is refused at
+            from the dataset's sidecar (``meta/ximitator.json``); an env that announces others is refused at
             evaluation. None: unknown.
         check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
     """

@@ -29,11 +29,11 @@ from lerobot_ximitator.core.conditions import VisualTokens
 from lerobot_ximitator.core.interaction import PoseActionInteraction
 from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.core.x_policy import InteractionPolicyMixin
-from lerobot_ximitator.hub import ModelCardMixin
-from lerobot_ximitator.observation_settings import (
+from lerobot_ximitator.observation.settings import (
     adopt_dataset_observation_settings,
     check_observation_settings,
 )
+from lerobot_ximitator.policies.model_card import ModelCardMixin
 from lerobot_ximitator.policies.x_act.configuration_x_act import XACTConfig
 
 

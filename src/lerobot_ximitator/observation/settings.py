@@ -2,9 +2,10 @@
 
 A point-cloud policy only works on observations made the way its training data was made: the same
 camera, image size, crop box, number of points and state definition. The recorder writes these
-settings into the dataset (``meta/x_metaworld.json``, key ``"obs"``); a policy trained on that
+settings into the dataset's sidecar (``meta/ximitator.json``, key ``"obs"``; recordings made before it
+was renamed have ``meta/x_metaworld.json``, which is still read); a policy trained on that
 dataset copies them into its config (``observation_settings``, saved in ``config.json``); the
-``x_metaworld`` env announces its own settings in every transition's ``info`` through its env
+env (``x_metaworld``, ``x_adroit``, ``x_fetch``) announces its own settings in every transition's ``info`` through its env
 pre-processor (:class:`ObservationSettingsInfoStep`); and the policy compares the two at the first
 step after every ``reset()``. ``--policy.check_observation_settings=false`` evaluates anyway.
 
@@ -21,22 +22,33 @@ from typing import Any
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.processor import InfoProcessorStep
 
-from lerobot_ximitator.features import OBSERVATION_SIDECAR
+from lerobot_ximitator.features import DATASET_SIDECAR, LEGACY_DATASET_SIDECARS
+from lerobot_ximitator.observation.config import ObservationConfig
 
 INFO_KEY = "x_observation_settings"
 """Key of the env's observation settings in a transition's / batch's ``info`` dict."""
 
 
+def sidecar_path(root: str | Path) -> Path | None:
+    """The sidecar file of the dataset at ``root``: :data:`~lerobot_ximitator.features.DATASET_SIDECAR`,
+    or an older name of it, whichever exists first; None if the dataset has none."""
+    for name in (DATASET_SIDECAR, *LEGACY_DATASET_SIDECARS):
+        path = Path(root) / name
+        if path.is_file():
+            return path
+    return None
+
+
 def read_dataset_sidecar(root: str | Path | None) -> dict[str, Any] | None:
-    """The recorder's ``meta/x_metaworld.json`` of a local dataset, or None if it has none.
+    """The sidecar of a local dataset (:func:`sidecar_path`) as a dict, or None if it has none.
 
     Raises ValueError if the file exists but is not a valid JSON object (a damaged dataset should
     not train silently without its settings).
     """
     if root is None:
         return None
-    path = Path(root) / OBSERVATION_SIDECAR
-    if not path.is_file():
+    path = sidecar_path(root)
+    if path is None:
         return None
     try:
         sidecar = json.loads(path.read_text())
@@ -78,8 +90,6 @@ def resolved(settings: dict[str, Any]) -> dict[str, Any]:
     which is what recordings made before a field existed used). Settings it does not understand are
     compared as they are.
     """
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
-
     try:
         return ObservationConfig.from_dict(dict(settings)).to_dict()
     except (TypeError, ValueError):

@@ -179,7 +179,7 @@ def animate_episode(data: EpisodeData, cfg: EpisodeVizConfig) -> Path:
 
 def main() -> None:
     if any(arg.startswith("--policy.") for arg in sys.argv[1:]):
-        from lerobot_ximitator.diagnostics import main as pose_eval_main
+        from lerobot_ximitator.cli.pose_eval import main as pose_eval_main
 
         pose_eval_main()  # writes pose_chunks.png with the other diagnostics
         return

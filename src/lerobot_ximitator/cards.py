@@ -1,7 +1,7 @@
-"""Hugging Face Hub: model cards that describe the method, and pushing a finished checkpoint.
+"""Hugging Face Hub cards: the model card of every policy type and the dataset card of our recordings.
 
 ``lerobot-train --policy.push_to_hub=true`` calls the policy's ``push_model_to_hub`` (LeRobot's), which
-saves the weights and config, asks the policy for its card (:meth:`ModelCardMixin.generate_model_card`,
+saves the weights and config, asks the policy for its card (:meth:`~lerobot_ximitator.policies.model_card.ModelCardMixin.generate_model_card`,
 ours) and uploads both; lerobot-train then pushes the two processors. Nothing else changes, so a
 pushed checkpoint loads back with ``--policy.path=<user>/<name>`` in lerobot-eval, lerobot-train and
 lerobot-ximitator-pose-eval.
@@ -12,19 +12,14 @@ the method and its base policy, the ``observation.object_pose`` training target 
 key options (N, H, K, lambda, mode), the exact ``lerobot-eval`` command for the env the data came
 from and, where lerobot-eval results exist, the success rate.
 
-lerobot-train pushes before anyone has evaluated the checkpoint. ``lerobot-ximitator-push`` pushes a
-local checkpoint afterwards, through the same ``push_model_to_hub``, with an ``eval_info.json`` of
-lerobot-eval attached to the card::
-
-    lerobot-ximitator-push --checkpoint=outputs/train/checkpoints/last/pretrained_model \\
-        --repo_id=<user>/<name> --eval_info=outputs/eval/eval_info.json
+The dataset card (:func:`dataset_card_kwargs`) is what the recorder's ``--push_to_hub`` sends; pushing a
+checkpoint after evaluation, with its results on the card, is ``lerobot-ximitator-push``
+(:mod:`lerobot_ximitator.cli.push`).
 """
 
 from __future__ import annotations
 
 import json
-import logging
-from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -32,7 +27,8 @@ from typing import Any
 from huggingface_hub import ModelCard, ModelCardData, constants
 
 from lerobot_ximitator.features import OBJECT_POSE
-from lerobot_ximitator.observation_settings import read_dataset_sidecar
+from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.settings import read_dataset_sidecar
 
 PAPER_TITLE = "X-Imitator: Spatial-Aware Imitation Learning via Bidirectional Action-Pose Interaction"
 PAPER_AUTHORS = "Kai Xiong, Hongjie Fang, Lixin Yang, Cewu Lu"
@@ -84,8 +80,6 @@ def env_obs_flags(sidecar: dict[str, Any]) -> list[str]:
     The preset the recording started from, plus every field whose recorded value differs from it
     (e.g. ``--env.obs.num_points=512``): the policy refuses an env whose settings differ.
     """
-    from lerobot_ximitator.envs.observation_config import ObservationConfig
-
     preset = sidecar.get("obs_preset") or "default"
     flags = [f"--env.obs.preset={preset}"]
     recorded = sidecar.get("obs")
@@ -242,7 +236,7 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
         f"world frame, metres) and `observation.object_pose`: per target object 9 values `[tx, ty, tz, R00, "
         f"R10, R20, R01, R11, R21]` (translation, then the first two columns of the rotation matrix), world "
         f"frame; the X- policies learn it as a training target. Targets: {target_text or 'see meta/info.json'}. "
-        f"`meta/x_metaworld.json` stores the observation settings of the recording.\n\n"
+        f"`meta/ximitator.json` stores the observation settings of the recording.\n\n"
         f"Train: `lerobot-train --policy.type=x_dp3 --dataset.repo_id={repo_id}`. Evaluate: `lerobot-eval "
         f"--policy.path=<checkpoint> --env.type={env} --env.task={tasks[0] if tasks else '<task>'} {flags}`."
     )
@@ -251,108 +245,3 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
         "dataset_description": description,
         "paper": f"{PAPER_TITLE} ({PAPER_AUTHORS})",
     }
-
-
-class ModelCardMixin:
-    """Gives a policy our model card in LeRobot's ``push_model_to_hub`` (mix in before the LeRobot base).
-
-    ``card_eval_info`` (a lerobot-eval ``eval_info.json`` dict, set by lerobot-ximitator-push) puts the
-    measured success rate on the card; None (lerobot-train's push) says no results were attached.
-    """
-
-    card_eval_info: dict[str, Any] | None = None
-
-    def generate_model_card(
-        self,
-        dataset_repo_id: str,
-        model_type: str,
-        license: str | None,
-        tags: list[str] | None,
-        cfg: Any = None,
-        dataset_meta: Any = None,
-    ) -> ModelCard:
-        return build_model_card(
-            self.config,
-            dataset_repo_id=dataset_repo_id,
-            license=license,
-            tags=tags,
-            cfg=cfg,
-            dataset_meta=dataset_meta,
-            eval_info=self.card_eval_info,
-        )
-
-
-# --------------------------------------------------------------------------------------
-# lerobot-ximitator-push: push a local checkpoint (with its lerobot-eval results)
-# --------------------------------------------------------------------------------------
-
-
-@dataclass
-class PushConfig:
-    """Push a local checkpoint to the Hub with its model card.
-
-    Args:
-        checkpoint: a ``pretrained_model`` folder written by lerobot-train (config, weights, both
-            processors and ``train_config.json``).
-        repo_id: the Hub model repo, ``<user>/<name>``.
-        eval_info: a lerobot-eval ``eval_info.json`` of this checkpoint; its success rate goes on the card.
-        private: create the repo private.
-    """
-
-    checkpoint: str = ""
-    repo_id: str = ""
-    eval_info: str | None = None
-    private: bool | None = None
-
-
-def push_checkpoint(cfg: PushConfig) -> None:
-    """Upload ``cfg.checkpoint`` (weights, config, card, train config, processors) to ``cfg.repo_id``."""
-    from lerobot.configs.train import TrainPipelineConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.policies.factory import get_policy_class
-    from lerobot.processor import PolicyProcessorPipeline
-    from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
-
-    ckpt = Path(cfg.checkpoint)
-    if not cfg.checkpoint or not (ckpt / "config.json").is_file():
-        raise ValueError(f"--checkpoint={cfg.checkpoint!r} is not a checkpoint folder (no config.json); pass "
-                         "<output_dir>/checkpoints/last/pretrained_model of a lerobot-train run")  # fmt: skip
-    if cfg.repo_id.count("/") != 1:
-        raise ValueError(f"--repo_id must be <user>/<name>, got {cfg.repo_id!r}")
-    eval_info = None
-    if cfg.eval_info is not None:
-        path = Path(cfg.eval_info)
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"--eval_info={path} does not exist (lerobot-eval writes <output_dir>/eval_info.json)"
-            )
-        eval_info = json.loads(path.read_text())
-    if not (ckpt / "train_config.json").is_file():
-        raise ValueError(f"{ckpt} has no train_config.json: push a checkpoint written by lerobot-train")
-    train_cfg = TrainPipelineConfig.from_pretrained(ckpt)
-    policy_type = json.loads((ckpt / "config.json").read_text())["type"]
-    policy = get_policy_class(policy_type).from_pretrained(ckpt)
-    policy.config.repo_id = train_cfg.policy.repo_id = cfg.repo_id
-    if cfg.private is not None:
-        policy.config.private = cfg.private
-    policy.card_eval_info = eval_info
-    dataset_meta = None
-    root = train_cfg.dataset.root
-    if root is not None and (Path(root) / "meta" / "info.json").is_file():
-        dataset_meta = LeRobotDatasetMetadata(train_cfg.dataset.repo_id, root=root)
-    else:
-        logging.warning("training dataset not found locally (%s): the card leaves out its section", root)
-    policy.push_model_to_hub(train_cfg, dataset_meta=dataset_meta)
-    for name in (POLICY_PREPROCESSOR_DEFAULT_NAME, POLICY_POSTPROCESSOR_DEFAULT_NAME):
-        PolicyProcessorPipeline.from_pretrained(ckpt, config_filename=f"{name}.json").push_to_hub(cfg.repo_id)
-
-
-def main() -> None:
-    import draccus
-
-    logging.basicConfig(level=logging.INFO)
-    push_checkpoint(draccus.parse(PushConfig))
-
-
-if __name__ == "__main__":
-    main()

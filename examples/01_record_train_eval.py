@@ -2,7 +2,7 @@
 
 The same three steps as ``scripts/main_job.sh``, through the functions behind the command lines:
 our recorder, LeRobot's ``train`` (what ``lerobot-train`` runs) and LeRobot's ``eval_main`` (what
-``lerobot-eval`` runs). Defaults are the main job's; ``--tiny`` makes it a seconds-long smoke run.
+``lerobot-eval`` runs). Defaults are the demo run's (``scripts/main_job.sh``); ``--tiny`` makes it a seconds-long smoke run.
 
     python examples/01_record_train_eval.py --out=outputs/example_01
     python examples/01_record_train_eval.py --out=/tmp/ex01 --tiny

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job, end to end on a small built-in default, with the stock LeRobot command lines:
+# The demo run, end to end on a small built-in default, with the stock LeRobot command lines:
 #   1. set up (scripts/setup.sh),
 #   2. record MetaWorld expert demos with point clouds and object poses (lerobot-ximitator-record),
 #   3. train x_dp3 (lerobot-train --policy.type=x_dp3),
@@ -7,7 +7,7 @@
 #   5. pose diagnostics: per-step pose error curves vs the simulator's ground truth.
 # Knobs (environment variables): POLICY (x_dp3, dp3, x_rise, rise, x_act or LeRobot's act), TASK, EPISODES, STEPS, BATCH,
 # EVAL_EPISODES, OUT, OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or
-# dp3_exact; see docs/metaworld.md). The defaults are sized for 2 CPU cores (see README, "Main job", for the
+# dp3_exact; see docs/metaworld.md). The defaults are sized for 2 CPU cores (see docs/results.md, "The demo run", for the
 # time and result); the measured results use OBS_PRESET=default.
 # x_rise / rise train at the CPU preset (--policy.preset=cpu: half-width sparse encoder, d 256, UNet (128, 256)).
 # x_act / act record CAMERAS (video) at IMAGE x IMAGE pixels and train at ACT_ARGS: the CPU-sized ACT, the

@@ -16,7 +16,8 @@ from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
 from lerobot.utils.constants import OBS_IMAGE, OBS_IMAGES
 
-import lerobot_ximitator.data.recorder as recorder
+import lerobot_ximitator.cli.record as record_cli
+import lerobot_ximitator.data.writer as writer
 from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
 from lerobot_ximitator.data.writer import dataset_features
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv, observation_space_for
@@ -80,7 +81,7 @@ def test_unknown_or_repeated_cameras_are_clear_errors(monkeypatch, capsys):
     )
     monkeypatch.setattr(sys, "argv", ["lerobot-ximitator-record", "--obs.cameras=front"])
     with pytest.raises(SystemExit) as exc:
-        recorder.main()
+        record_cli.main()
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "Unknown camera(s) ['front']" in err and "behindGripper" in err
@@ -120,7 +121,7 @@ def test_default_features_are_unchanged_and_reloaded_features_follow_cameras():
     )
     assert not any(k.startswith("pixels/") for k in (*back.features, *back.features_map))
     assert back.features_map["pixels"] == OBS_IMAGE and back.features["pixels"].shape == (128, 128, 3)
-    assert recorder.IMAGE == OBS_IMAGE and recorder.IMAGES == OBS_IMAGES
+    assert writer.IMAGE == OBS_IMAGE and writer.IMAGES == OBS_IMAGES
 
 
 def test_space_and_dataset_features():

@@ -12,7 +12,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "lerobot_ximitator"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("features", "pose", "threads", "mujoco_gl"),  # names and maths, no package imports
+    ("features", "pose", "threads", "mujoco_gl", "stats"),  # names and maths, no package imports
     ("observation", "encoders"),  # observations; the point-cloud encoders
     ("core", "processing", "cards"),  # the shared X- core; processor steps; Hub card text
     ("envs",),  # the env types (observation builder + task tables)

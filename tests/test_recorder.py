@@ -14,7 +14,9 @@ import pytest
 from conftest import RECORDED_EPISODES, RECORDED_SEED, RECORDED_TASK
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+import lerobot_ximitator.cli.record as record_cli
 import lerobot_ximitator.data.recorder as recorder
+import lerobot_ximitator.data.writer as writer
 from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record, run_expert_episode
 from lerobot_ximitator.data.writer import recover_interrupted_install, temp_dirs_for
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, expert_policy_name, task_description
@@ -147,7 +149,7 @@ def test_recorded_seed_reproduces_the_episode(recorded_dataset):
 
 def _interrupt_second_replace_in_install(monkeypatch, error: type[BaseException]) -> dict[str, int]:
     """Make the second ``os.replace`` inside ``_install`` raise ``error`` (the new dataset's rename)."""
-    real_replace, real_install = os.replace, recorder._install
+    real_replace, real_install = os.replace, writer._install
     calls = {"n": 0}
 
     def flaky_replace(src, dst):
@@ -161,7 +163,7 @@ def _interrupt_second_replace_in_install(monkeypatch, error: type[BaseException]
             m.setattr(os, "replace", flaky_replace)
             return real_install(*args, **kwargs)
 
-    monkeypatch.setattr(recorder, "_install", install)
+    monkeypatch.setattr(writer, "_install", install)
     return calls
 
 
@@ -185,10 +187,10 @@ def test_interrupt_between_the_two_renames_keeps_the_old_dataset(tmp_path, monke
 
 _KILL_DURING_INSTALL = """
 import os, signal, sys
-import lerobot_ximitator.data.recorder as recorder
+import lerobot_ximitator.data.writer as writer
 from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, record
 
-real_replace, real_install, calls = os.replace, recorder._install, [0]
+real_replace, real_install, calls = os.replace, writer._install, [0]
 
 def replace_then_die(src, dst):
     calls[0] += 1
@@ -200,7 +202,7 @@ def install(*args, **kwargs):
     os.replace = replace_then_die
     return real_install(*args, **kwargs)
 
-recorder._install = install
+writer._install = install
 record(RecordConfig(task="reach-v3", num_episodes=1, seed=5, overwrite=True, progress=False,
                     dataset=RecordDatasetConfig(repo_id="local/quick", root=sys.argv[1], image_mode="none")))
 """
@@ -359,7 +361,7 @@ def test_cli_main(tmp_path, monkeypatch, capsys):
         "--progress=false",
     ]
     monkeypatch.setattr(sys, "argv", argv)
-    recorder.main()
+    record_cli.main()
     out = capsys.readouterr().out
     assert "kept 1" in out and "frames/s" in out and str(root) in out
     ds = _load(root, "local/cli")
@@ -374,12 +376,12 @@ def test_cli_main(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(sys, "argv", argv)  # same root again: refused, exit code 1
     with pytest.raises(SystemExit) as exc:
-        recorder.main()
+        record_cli.main()
     assert exc.value.code == 1
     assert "not empty" in capsys.readouterr().err
 
     monkeypatch.setattr(sys, "argv", [argv[0], "--obs.preset=dp2", f"--dataset.root={tmp_path / 'x'}"])
     with pytest.raises(SystemExit) as exc:  # a bad setting: the reason, not draccus's wrapper
-        recorder.main()
+        record_cli.main()
     assert exc.value.code == 2
     assert "Unknown observation preset 'dp2'" in capsys.readouterr().err

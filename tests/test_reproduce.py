@@ -12,13 +12,8 @@ from pathlib import Path
 import pytest
 from test_eval_e2e import BIN
 
-from lerobot_ximitator.cli.reproduce import (
-    PROTOCOLS_DIR,
-    ReproduceConfig,
-    VariantSpec,
-    markdown_table,
-    parse_config,
-)
+from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, VariantSpec, parse_config
+from lerobot_ximitator.cli.reproduce_report import markdown_table
 
 
 def test_every_shipped_protocol_parses_and_an_override_wins():
@@ -94,8 +89,18 @@ def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert sorted(r["variant"] for r in rows) == ["dp3", "x_dp3"]
-    assert all(r["episodes"] == "1" and 0.0 <= float(r["success"]) <= 1.0 and r["commit"] for r in rows)
-    assert (out / "results.png").stat().st_size > 0 and "| x_dp3 |" in (out / "results.md").read_text()
+    assert all(r["episodes"] == "2" and r["commit"] for r in rows)
+    for variant in ("x_dp3", "dp3"):  # the per-episode record behind the paired comparisons
+        result = json.loads((out / "cells" / "reach-v3" / variant / "seed0" / "result.json").read_text())
+        assert len(result["successes"]) == 2 and set(result["successes"]) <= {0, 1}
+        assert result["success"] == sum(result["successes"]) / 2
+        assert ("oracle_successes" in result) == (variant == "x_dp3")  # oracle_variants: x_dp3 only
+    assert len(result["successes"]) == 2
+    oracle = json.loads((out / "cells" / "reach-v3" / "x_dp3" / "seed0" / "oracle" / "pose_errors.json").read_text())
+    assert oracle["summary"]["oracle"] == "gt" and [e["seed"] for e in oracle["episodes"]] == [1000, 1001]
+    md = (out / "results.md").read_text()
+    assert (out / "results.png").stat().st_size > 0 and "| x_dp3 |" in md
+    assert "| x_dp3 - dp3 |" in md and "| x_dp3 with true past poses - x_dp3 |" in md
     cell = out / "cells" / "reach-v3" / "x_dp3" / "seed0"
     ckpt = cell / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json"
     assert json.loads(ckpt.read_text())["interaction"]["n_cond_steps"] == 4  # the variant's own args

@@ -454,8 +454,13 @@ def test_resnet14_thread_count_invariance():
             results.append((tokens.detach(), enc.backbone.conv1.weight.grad.clone()))
     finally:
         torch.set_num_threads(before)
-    torch.testing.assert_close(results[0][0], results[1][0], rtol=0, atol=1e-6)
-    torch.testing.assert_close(results[0][1], results[1][1], rtol=1e-6, atol=1e-6)
+    # Equal within float32 reordering, not bit-identical: oneDNN / OpenMP split the convolutions' and
+    # matmuls' reductions by thread count, so sums come out in another order. Seen on an AMD EPYC: tokens
+    # at most 4.5e-7 of their largest magnitude apart (2.2e-6 absolute, 1.3e-4 relative on a near-zero
+    # value), the conv1 gradient 1.4e-6 of its largest (5e-4 absolute); an Intel Xeon: 0. So the bound
+    # is 1e-5 of each tensor's scale; a threading bug (a race, a lost partial sum) moves values by O(1).
+    for ref, got in zip(results[0], results[1], strict=True):
+        torch.testing.assert_close(got, ref, rtol=0, atol=1e-5 * ref.abs().max().item())
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

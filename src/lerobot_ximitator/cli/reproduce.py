@@ -10,11 +10,18 @@ batch size, evaluation episodes, device. For every (task, variant, seed) cell th
 3. evaluates with the stock ``lerobot-eval --env.type=x_metaworld`` (or ``x_fetch``) (the same env seeds for every
    variant and seed: ``eval_seed``),
 
-and writes ``<cell>/result.json`` last, atomically: a cell with it is done and skipped on a re-run;
+4. for the variants in ``oracle_variants``, evaluates the same checkpoint on the same episodes with
+   ``lerobot-ximitator-pose-eval --oracle=gt`` (the past poses replaced by the simulator's: does the
+   action head use the pose channel at all?),
+
+and writes ``<cell>/result.json`` last, atomically (with each episode's success, so that variants can be
+compared episode by episode): a cell with it is done and skipped on a re-run;
 a cell without it (interrupted) is cleared and run again. ``--jobs`` runs cells in parallel. At the
 end (and after every cell) it writes ``results.csv`` (one row per cell), ``results.md`` (mean +- std
 per task and variant over seeds, beside the paper's numbers where the protocol gives them) and
-``results.png`` (bars with the std as error bars)::
+``results.png`` (bars with the std as error bars). With ``compare`` pairs, ``results.md`` also gives per task
+each variant's mean with a 95% interval over seeds and the paired differences with a two-level bootstrap
+interval over seeds and episodes (:mod:`lerobot_ximitator.stats`)::
 
     lerobot-ximitator-reproduce --protocol=smoke                    # seconds (the test suite runs it)
     lerobot-ximitator-reproduce --protocol=cpu_metaworld --jobs=1   # about two hours on 2 CPU cores
@@ -24,7 +31,6 @@ per task and variant over seeds, beside the paper's numbers where the protocol g
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import os
@@ -39,6 +45,8 @@ from pathlib import Path
 
 import draccus
 import numpy as np
+
+from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # src/lerobot_ximitator/cli/reproduce.py -> the repository
 PROTOCOLS_DIR = REPO_ROOT / "configs" / "protocols"
@@ -85,6 +93,9 @@ class ReproduceConfig:
         image_mode: the recorder's ``--dataset.image_mode`` ("none" for point-cloud policies).
         train_args: ``lerobot-train`` arguments for every variant.
         eval_args: ``lerobot-eval`` arguments for every cell (e.g. ``["--env.episode_length=100"]``).
+        oracle_variants: variants whose checkpoints are also evaluated with ``--oracle=gt`` (pose-eval,
+            same episodes): the success when the action head is given the true past poses.
+        compare: pairs ``[a, b]`` of variant names whose paired difference ``a - b`` results.md reports.
         output_dir: where data, cells and results go.
         jobs: cells run in parallel (one machine; on a GPU several small trainings share it).
         protocol: (command line) a protocol name under ``configs/protocols/`` or a JSON file path; its
@@ -107,6 +118,8 @@ class ReproduceConfig:
     image_mode: str = "none"
     train_args: list[str] = field(default_factory=list)
     eval_args: list[str] = field(default_factory=list)
+    oracle_variants: list[str] = field(default_factory=list)
+    compare: list[list[str]] = field(default_factory=list)
     output_dir: str | None = None
     jobs: int = 1
     protocol: str | None = None
@@ -119,6 +132,22 @@ class ReproduceConfig:
             raise ValueError(f"variant names must be unique, got {names}")
         if not self.tasks or not self.seeds:
             raise ValueError("a protocol needs at least one task and one seed")
+        unknown = sorted({*self.oracle_variants, *(n for pair in self.compare for n in pair)} - set(names))
+        if unknown:
+            raise ValueError(
+                f"oracle_variants / compare name variants {unknown} that the protocol does not have: {names}"
+            )
+        if any(len(pair) != 2 or pair[0] == pair[1] for pair in self.compare):
+            raise ValueError(f"compare must hold pairs of two different variant names, got {self.compare}")
+        not_x = [
+            n
+            for n in self.oracle_variants
+            if not next(v for v in self.variants if v.name == n).policy_type.startswith("x_")
+        ]
+        if not_x:
+            raise ValueError(
+                f"oracle_variants {not_x} are not X- policies: only they have past poses to replace"
+            )
         if self.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {self.jobs}")
         from lerobot_ximitator.envs.families import env_family
@@ -253,7 +282,11 @@ class Runner:
                    f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
                    f"--seed={cfg.eval_seed}", f"--output_dir={evaluation}", *cfg.eval_args],
                   cell_dir / "eval.log")  # fmt: skip
-        overall = json.loads((evaluation / "eval_info.json").read_text())["overall"]
+        eval_info = json.loads((evaluation / "eval_info.json").read_text())
+        overall = eval_info["overall"]
+        successes = [
+            int(bool(x)) for task in eval_info.get("per_task", []) for x in task["metrics"]["successes"]
+        ]
         result = {
             "task": cell.task,
             "variant": cell.variant.name,
@@ -263,7 +296,19 @@ class Runner:
             "episodes": overall["n_episodes"],
             "wall_s": round(time.time() - start, 1),
             "commit": commit,
+            "successes": successes,  # episode e was reset with env seed eval_seed + e
         }
+        if cell.variant.name in cfg.oracle_variants:
+            self.say(cell, f"evaluating {cfg.eval_episodes} episodes with the true past poses (--oracle=gt)")
+            oracle = cell_dir / "oracle"
+            self._run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
+                       f"--policy.device={cfg.device}", f"--env.type=x_{cfg.env}", f"--env.task={cell.task}", *env_obs,
+                       f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
+                       f"--seed={cfg.eval_seed}", "--oracle=gt", f"--output_dir={oracle}", *cfg.eval_args],
+                      cell_dir / "oracle.log")  # fmt: skip
+            episodes = json.loads((oracle / "pose_errors.json").read_text())["episodes"]
+            result["oracle_successes"] = [int(bool(e["success"])) for e in episodes]
+            result["oracle_success"] = float(np.mean(result["oracle_successes"]))
         tmp = done.with_suffix(".tmp")
         tmp.write_text(json.dumps(result, indent=2))
         tmp.replace(done)  # the cell's done marker, written last and atomically
@@ -302,87 +347,11 @@ class Runner:
         with self.lock:
             rows = self.results()
             write_csv(rows, self.out / "results.csv")
-            (self.out / "results.md").write_text(markdown_table(rows, self.cfg))
+            (self.out / "results.md").write_text(
+                markdown_table(rows, self.cfg) + comparison_tables(rows, self.cfg)
+            )
             if rows:
                 bar_chart(rows, self.cfg, self.out / "results.png")
-
-
-COLUMNS = ("task", "variant", "policy_type", "seed", "success", "episodes", "wall_s", "commit")
-
-
-def write_csv(rows: list[dict], path: Path) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
-
-
-def _stats(rows: list[dict], task: str | None, variant: str) -> tuple[float, float, int] | None:
-    """Mean and std (over seeds) of the success in %, and the number of seeds; None if no cell is done.
-
-    Over tasks (task None): each seed's mean over the tasks first, then mean and std over seeds.
-    """
-    picked = [r for r in rows if r["variant"] == variant and (task is None or r["task"] == task)]
-    if not picked:
-        return None
-    by_seed: dict[int, list[float]] = {}
-    for r in picked:
-        by_seed.setdefault(r["seed"], []).append(100 * r["success"])
-    per_seed = [float(np.mean(v)) for v in by_seed.values()]
-    return float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)
-
-
-def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
-    """Success (%) as mean +- std over seeds, per task and variant, an average column, the paper's number."""
-    head = ["variant", *cfg.tasks, "average", "paper"]
-    lines = [
-        f"# {cfg.name}: success rate (%), mean +- std over seeds",
-        "",
-        f"{len(rows)} of {len(cfg.tasks) * len(cfg.variants) * len(cfg.seeds)} cells done; {cfg.demos} demos per task, "
-        f"{cfg.steps} training steps at batch {cfg.batch_size}, {cfg.eval_episodes} evaluation episodes per cell "
-        f"(env seeds from {cfg.eval_seed}), seeds {cfg.seeds}. The std is over training seeds (n in brackets); with "
-        f"{cfg.eval_episodes} episodes a success rate p alone has a binomial std of about "
-        f"sqrt(p(1-p)/{cfg.eval_episodes}) (7 points at p = 0.5 and 50 episodes).",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "---|" * len(head),
-    ]
-    for v in cfg.variants:
-        cells = []
-        for task in [*cfg.tasks, None]:
-            s = _stats(rows, task, v.name)
-            cells.append("-" if s is None else f"{s[0]:.1f} +- {s[1]:.1f} (n={s[2]})")
-        paper = "-" if v.paper is None else f"{v.paper:.1f}"
-        lines.append("| " + " | ".join([v.name, *cells, paper]) + " |")
-    if any(v.paper is not None for v in cfg.variants):
-        lines += ["", "paper: the paper's Table 1 average for the variant over its MetaWorld tasks (other tasks, "
-                  "budgets and seeds than most protocols here: a reference, not a like-for-like comparison)."]  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
-def bar_chart(rows: list[dict], cfg: ReproduceConfig, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    groups = [*cfg.tasks, "average"]
-    width = 0.8 / len(cfg.variants)
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.8))
-    for i, v in enumerate(cfg.variants):
-        stats = [_stats(rows, None if g == "average" else g, v.name) for g in groups]
-        means = [s[0] if s else 0.0 for s in stats]
-        stds = [s[1] if s else 0.0 for s in stats]
-        ax.bar(np.arange(len(groups)) + (i - (len(cfg.variants) - 1) / 2) * width, means, width, yerr=stds,
-               capsize=3, label=v.name)  # fmt: skip
-    ax.set_xticks(np.arange(len(groups)), groups, rotation=20, ha="right")
-    ax.set(ylabel="success (%)", ylim=(0, 105), title=f"{cfg.name} (mean +- std over seeds)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:

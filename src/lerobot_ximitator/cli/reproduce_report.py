@@ -1,0 +1,149 @@
+"""The tables of ``lerobot-ximitator-reproduce``: ``results.csv``, ``results.md`` and ``results.png``.
+
+``results.md`` has the mean +- std over seeds per task and variant (beside the paper's numbers), and, for
+a protocol with ``compare`` pairs or ``oracle_variants``, each variant's mean with a 95% interval over
+seeds and the paired differences with a bootstrap interval over seeds and episodes
+(:mod:`lerobot_ximitator.stats`).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from lerobot_ximitator.cli.reproduce import ReproduceConfig
+
+COLUMNS = (
+    "task",
+    "variant",
+    "policy_type",
+    "seed",
+    "success",
+    "oracle_success",
+    "episodes",
+    "wall_s",
+    "commit",
+)
+"""The columns of results.csv (per-episode successes stay in each cell's result.json)."""
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def _stats(rows: list[dict], task: str | None, variant: str) -> tuple[float, float, int] | None:
+    """Mean and std (over seeds) of the success in %, and the number of seeds; None if no cell is done.
+
+    Over tasks (task None): each seed's mean over the tasks first, then mean and std over seeds.
+    """
+    picked = [r for r in rows if r["variant"] == variant and (task is None or r["task"] == task)]
+    if not picked:
+        return None
+    by_seed: dict[int, list[float]] = {}
+    for r in picked:
+        by_seed.setdefault(r["seed"], []).append(100 * r["success"])
+    per_seed = [float(np.mean(v)) for v in by_seed.values()]
+    return float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)
+
+
+def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
+    """Success (%) as mean +- std over seeds, per task and variant, an average column, the paper's number."""
+    head = ["variant", *cfg.tasks, "average", "paper"]
+    lines = [
+        f"# {cfg.name}: success rate (%), mean +- std over seeds",
+        "",
+        f"{len(rows)} of {len(cfg.tasks) * len(cfg.variants) * len(cfg.seeds)} cells done; {cfg.demos} demos per task, "
+        f"{cfg.steps} training steps at batch {cfg.batch_size}, {cfg.eval_episodes} evaluation episodes per cell "
+        f"(env seeds from {cfg.eval_seed}), seeds {cfg.seeds}. The std is over training seeds (n in brackets); with "
+        f"{cfg.eval_episodes} episodes a success rate p alone has a binomial std of about "
+        f"sqrt(p(1-p)/{cfg.eval_episodes}) (7 points at p = 0.5 and 50 episodes).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for v in cfg.variants:
+        cells = []
+        for task in [*cfg.tasks, None]:
+            s = _stats(rows, task, v.name)
+            cells.append("-" if s is None else f"{s[0]:.1f} +- {s[1]:.1f} (n={s[2]})")
+        paper = "-" if v.paper is None else f"{v.paper:.1f}"
+        lines.append("| " + " | ".join([v.name, *cells, paper]) + " |")
+    if any(v.paper is not None for v in cfg.variants):
+        lines += ["", "paper: the paper's Table 1 average for the variant over its MetaWorld tasks (other tasks, "
+                  "budgets and seeds than most protocols here: a reference, not a like-for-like comparison)."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _episode_matrix(
+    rows: list[dict], task: str, variant: str, key: str = "successes"
+) -> dict[int, list[int]]:
+    """``{seed: per-episode successes}`` of one (task, variant), for the cells that stored them."""
+    return {r["seed"]: r[key] for r in rows if r["task"] == task and r["variant"] == variant and r.get(key)}
+
+
+def comparison_tables(rows: list[dict], cfg: ReproduceConfig) -> str:
+    """Per task: each variant's mean with a 95% t-interval over seeds; each ``compare`` pair's paired
+    difference (two-level bootstrap over seeds and episodes); each oracle variant's gain from true past
+    poses. Empty when the protocol asks for none of them."""
+    from lerobot_ximitator.stats import mean_interval, paired_bootstrap
+
+    if not cfg.compare and not cfg.oracle_variants:
+        return ""
+    lines = ["", "## Intervals and paired differences", "",
+             "Success in %, mean over training seeds [95% interval]. Variants: Student-t over the per-seed rates. "
+             "Differences a - b: per seed on the same demos, training seed and evaluation episodes, averaged over "
+             "seeds; interval and P(a - b > 0) from a bootstrap that resamples seeds, then episodes within each "
+             "seed (10,000 replicates). Only seeds done for both sides count.", ""]  # fmt: skip
+    for task in cfg.tasks:
+        lines += [f"### {task}", "", "| | mean [95% interval] (seeds) | per seed |", "|---|---|---|"]
+        for v in cfg.variants:
+            m = _episode_matrix(rows, task, v.name)
+            if m:
+                per_seed = np.array([np.mean(m[s]) for s in sorted(m)])
+                per = ", ".join(f"{100 * x:.0f}" for x in per_seed)
+                lines.append(f"| {v.name} | {mean_interval(per_seed).format()} | {per} |")
+        pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
+        pairs += [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
+        for a, b, key_a, key_b in pairs:
+            ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
+            seeds = sorted(set(ma) & set(mb))
+            if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
+                continue
+            d = paired_bootstrap(np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds]))
+            label = f"{a} with true past poses - {a}" if key_a == "oracle_successes" else f"{a} - {b}"
+            per = ", ".join(f"{100 * x:+.0f}" for x in d.per_seed)
+            lines.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def bar_chart(rows: list[dict], cfg: ReproduceConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [*cfg.tasks, "average"]
+    width = 0.8 / len(cfg.variants)
+    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.8))
+    for i, v in enumerate(cfg.variants):
+        stats = [_stats(rows, None if g == "average" else g, v.name) for g in groups]
+        means = [s[0] if s else 0.0 for s in stats]
+        stds = [s[1] if s else 0.0 for s in stats]
+        ax.bar(np.arange(len(groups)) + (i - (len(cfg.variants) - 1) / 2) * width, means, width, yerr=stds,
+               capsize=3, label=v.name)  # fmt: skip
+    ax.set_xticks(np.arange(len(groups)), groups, rotation=20, ha="right")
+    ax.set(ylabel="success (%)", ylim=(0, 105), title=f"{cfg.name} (mean +- std over seeds)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,108 @@
+"""The statistics of a comparison: success rates over training seeds and episodes, with intervals.
+
+Pure NumPy / SciPy, no package imports. Used by ``lerobot-ximitator-reproduce`` for its tables.
+
+A cell is one (task, variant, training seed): its evaluation is a 0/1 success per episode, and every
+cell of a task is evaluated on the same env seeds. So two variants of the same (task, seed) are
+*paired*: same demos, same training seed, same evaluation episodes. Two sources of noise matter:
+the training seed (which recipe run you got) and the episodes (which start states you tried). The
+intervals here account for both:
+
+* :func:`mean_interval`: the mean over seeds of the per-seed success rates, with a Student-t 95%
+  interval over seeds (it counts the episode noise only through the per-seed rates);
+* :func:`paired_bootstrap`: the mean over seeds of the per-seed difference between two variants, with
+  a percentile interval from a two-level bootstrap: resample the seeds, then within each resampled
+  seed the episodes, keeping the pairing (the same episode indices for both variants);
+* :func:`wilson_interval`: the interval of one pooled binomial rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate and its interval (same units), with the number of seeds it rests on."""
+
+    mean: float
+    low: float
+    high: float
+    n: int
+
+    def format(self, scale: float = 100.0, digits: int = 1) -> str:
+        """E.g. ``"42.0 [35.1, 48.9] (n=5)"`` (scaled to percent by default)."""
+        f = f"{{:.{digits}f}}"
+        return f"{f.format(scale * self.mean)} [{f.format(scale * self.low)}, {f.format(scale * self.high)}] (n={self.n})"
+
+
+def mean_interval(per_seed: np.ndarray, level: float = 0.95) -> Interval:
+    """Mean of per-seed values (S,) with a Student-t interval over seeds (zero width for one seed)."""
+    from scipy import stats
+
+    x = np.asarray(per_seed, dtype=np.float64)
+    n = x.size
+    if n == 0:
+        raise ValueError("mean_interval needs at least one seed")
+    mean = float(x.mean())
+    if n == 1:
+        return Interval(mean, mean, mean, 1)
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
+    return Interval(mean, mean - half, mean + half, n)
+
+
+def wilson_interval(successes: int, trials: int, level: float = 0.95) -> Interval:
+    """Wilson score interval of a pooled rate ``successes / trials``."""
+    from scipy import stats
+
+    if trials <= 0:
+        raise ValueError("wilson_interval needs trials > 0")
+    z = float(stats.norm.ppf(0.5 + level / 2))
+    p = successes / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * np.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return Interval(p, float(centre - half), float(centre + half), trials)
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """``a - b`` over seeds: its mean, bootstrap interval, P(a - b > 0) under the bootstrap, per-seed values."""
+
+    interval: Interval
+    prob_positive: float
+    per_seed: tuple[float, ...]
+
+
+def paired_bootstrap(
+    a: np.ndarray, b: np.ndarray, samples: int = 10_000, level: float = 0.95, seed: int = 0
+) -> PairedDifference:
+    """Two-level paired bootstrap of the mean per-seed success difference ``a - b``.
+
+    Args:
+        a, b: (S, E) 0/1 successes of two variants, row s = training seed s, column e = evaluation
+            episode e (the same env seed in both).
+        samples: bootstrap replicates.
+        level: interval coverage.
+        seed: the bootstrap's RNG seed (the result is a function of the data and this seed).
+    Returns:
+        the observed mean difference over seeds with its percentile interval, the bootstrap
+        probability that the difference is > 0, and the per-seed differences.
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 2 or a.size == 0:
+        raise ValueError(
+            f"paired_bootstrap needs two (seeds, episodes) arrays of one shape, got {a.shape}, {b.shape}"
+        )
+    n_seeds, n_episodes = a.shape
+    diff = a - b  # (S, E): the pairing is kept by resampling columns of this one array
+    per_seed = diff.mean(axis=1)
+    rng = np.random.default_rng(seed)
+    seeds = rng.integers(0, n_seeds, size=(samples, n_seeds))
+    episodes = rng.integers(0, n_episodes, size=(samples, n_seeds, n_episodes))
+    replicates = diff[seeds[..., None], episodes].mean(axis=(1, 2))
+    lo, hi = np.quantile(replicates, [0.5 - level / 2, 0.5 + level / 2])
+    interval = Interval(float(per_seed.mean()), float(lo), float(hi), n_seeds)
+    return PairedDifference(interval, float((replicates > 0).mean()), tuple(float(x) for x in per_seed))

@@ -1,0 +1,100 @@
+"""The comparison statistics of the reproduce runner: intervals over seeds, the paired bootstrap, the tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats as scipy_stats
+
+from lerobot_ximitator.cli.reproduce import ReproduceConfig, VariantSpec
+from lerobot_ximitator.cli.reproduce_report import comparison_tables
+from lerobot_ximitator.stats import mean_interval, paired_bootstrap, wilson_interval
+
+
+def test_mean_interval_is_the_student_t_interval_over_seeds():
+    x = np.array([0.2, 0.4, 0.3, 0.5, 0.1])
+    got = mean_interval(x)
+    half = scipy_stats.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
+    assert got.mean == pytest.approx(0.3) and got.n == 5
+    assert (got.low, got.high) == pytest.approx((0.3 - half, 0.3 + half))
+    one = mean_interval(np.array([0.4]))
+    assert (one.low, one.mean, one.high) == (0.4, 0.4, 0.4)
+
+
+def test_wilson_interval_of_a_known_case():
+    got = wilson_interval(8, 10)  # textbook value: 0.490 .. 0.943
+    assert got.low == pytest.approx(0.4902, abs=1e-3) and got.high == pytest.approx(0.9433, abs=1e-3)
+
+
+def test_paired_bootstrap_extremes():
+    a = np.ones((3, 20))
+    same = paired_bootstrap(a, a)
+    assert (same.interval.mean, same.interval.low, same.interval.high, same.prob_positive) == (0, 0, 0, 0)
+    better = paired_bootstrap(a, np.zeros((3, 20)))
+    assert (better.interval.low, better.interval.high, better.prob_positive) == (1, 1, 1)
+    assert better.per_seed == (1.0, 1.0, 1.0)
+
+
+def test_paired_bootstrap_keeps_the_pairing_of_episodes():
+    """b is a with 5 of 100 successes per seed turned into failures: a true +5 points that pairing sees
+    sharply. Resampling a's and b's episodes independently would give an interval about 3x wider
+    (about +-6 points) and include 0."""
+    rng = np.random.default_rng(0)
+    a = (rng.random((5, 100)) < 0.5).astype(int)
+    b = a.copy()
+    for s in range(5):
+        b[s, np.flatnonzero(a[s])[:5]] = 0
+    d = paired_bootstrap(a, b, seed=1)
+    assert d.interval.mean == pytest.approx(0.05)
+    assert 0 < d.interval.low < 0.05 < d.interval.high < 0.08
+    assert d.prob_positive == 1.0
+
+
+def test_paired_bootstrap_sees_the_seed_to_seed_spread():
+    """Per-seed differences of +30 and -30 points average to 0 with an interval wider than the episodes
+    alone would give (an episode-only bootstrap of 400 paired episodes: about +-5 points)."""
+    a = np.zeros((4, 100))
+    b = np.zeros((4, 100))
+    a[0, :30] = a[1, :30] = 1
+    b[2, :30] = b[3, :30] = 1
+    d = paired_bootstrap(a, b)
+    assert d.interval.mean == pytest.approx(0.0)
+    assert d.interval.low < -0.1 and d.interval.high > 0.1
+
+
+def test_paired_bootstrap_rejects_unpaired_shapes():
+    with pytest.raises(ValueError, match="one shape"):
+        paired_bootstrap(np.ones((2, 10)), np.ones((2, 9)))
+
+
+def _cfg(**kw) -> ReproduceConfig:
+    variants = [VariantSpec("x_dp3", "x_dp3"), VariantSpec("dp3", "dp3")]
+    return ReproduceConfig(name="t", tasks=["reach-v3"], variants=variants, seeds=[0, 1], **kw)
+
+
+def test_comparison_tables_report_pairs_and_the_oracle():
+    rows = [
+        {
+            "task": "reach-v3",
+            "variant": "x_dp3",
+            "seed": s,
+            "successes": [1, 1, 0, 1],
+            "oracle_successes": [1, 1, 1, 1],
+        }
+        for s in (0, 1)
+    ] + [{"task": "reach-v3", "variant": "dp3", "seed": s, "successes": [1, 0, 0, 1]} for s in (0, 1)]
+    text = comparison_tables(rows, _cfg(compare=[["x_dp3", "dp3"]], oracle_variants=["x_dp3"]))
+    assert "| x_dp3 | 75.0 [75.0, 75.0] (n=2) | 75, 75 |" in text
+    # 4 episodes: the episode bootstrap gives the difference an interval; the mean and seeds are exact
+    assert "| x_dp3 - dp3 | 25.0 [" in text and text.count("| +25, +25 |") == 2
+    assert "| x_dp3 with true past poses - x_dp3 | 25.0 [" in text
+    assert comparison_tables(rows, _cfg()) == ""
+
+
+def test_protocol_refuses_unknown_or_non_x_names_in_compare_and_oracle():
+    with pytest.raises(ValueError, match="does not have"):
+        _cfg(compare=[["x_dp3", "sep_aux"]])
+    with pytest.raises(ValueError, match="not X- policies"):
+        _cfg(oracle_variants=["dp3"])
+    with pytest.raises(ValueError, match="pairs of two different"):
+        _cfg(compare=[["x_dp3", "x_dp3"]])

@@ -1,19 +1,24 @@
 """What turns a base policy into an X- policy, written once for x_dp3, x_act and x_rise.
 
-Two mixins, each placed before the base class:
+Mixins, each placed before the base class (as ``policies/x_dp3/`` does):
 
     @dataclass
     class XDP3Config(InteractionConfigMixin, DP3Config):
         interaction: InteractionConfig = field(default_factory=InteractionConfig)
         pose_feature: PolicyFeature | None = None
 
-    class XDP3Policy(InteractionPolicyMixin, DP3Policy):
-        def generate_actions(self, obs, past_actions, past_poses, has_past, noise=None): ...
+    class XDP3Policy(DiffusionInteractionMixin, DP3Policy):
+        def __init__(self, config, **kwargs):
+            super().__init__(config, **kwargs)
+            self._build_interaction(self.feature_dim)
 
-The config mixin adds the pose training target and the data windows; the policy mixin adds the
-inference loop around the base's chunk prediction: read the history, predict the action chunk,
-start the pose branch (in the background unless ``interaction.async_pose_branch`` is off), keep the
-executed steps of both as the next condition, and report ``current_pose``.
+The config mixin adds the pose training target and the data windows. :class:`InteractionPolicyMixin`
+adds the inference loop around the base's chunk prediction: read the history, predict the action
+chunk (the policy's ``generate_actions``), start the pose branch (in the background unless
+``interaction.async_pose_branch`` is off), keep the executed steps of both as the next condition, and
+report ``current_pose``. :class:`DiffusionInteractionMixin` is that mixin for a base with a diffusion
+action head (x_dp3, x_rise): it supplies ``forward`` and ``generate_actions`` from the interaction
+mode's loss and sampling (:mod:`~lerobot_ximitator.core.modes`); x_act writes its own (ACT's L1 head).
 
 Time indexing (docs/design.md, "Time indexing"): a chunk predicted at frame t covers frames
 ``t + target_start .. t + target_start + H - 1`` with ``target_start = 1 - n_obs_steps``; the

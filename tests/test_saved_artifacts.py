@@ -65,11 +65,11 @@ def test_saved_recording_keeps_its_observation_settings():
     """The recording's sidecar (an older file name) is still read, and matches what its checkpoints saved."""
     import json
 
-    from lerobot_ximitator.observation.settings import read_dataset_observation_settings
+    from lerobot_ximitator.observation.settings import read_dataset_observation_settings, settings_differences
 
     settings = read_dataset_observation_settings(DATASET)
     assert settings is not None and settings["num_points"] == 64 and settings["cameras"] == ["corner2"]
     for name in CHECKPOINTS:
         config = json.loads((ARTIFACTS / "checkpoints" / name / "config.json").read_text())
-        if "observation_settings" in config:
-            assert config["observation_settings"] == settings
+        if "observation_settings" in config:  # what the settings check compares: fields added since resolve
+            assert settings_differences(config["observation_settings"], settings) == []

@@ -21,3 +21,7 @@ each episode's reset seed."""
 
 LEGACY_DATASET_SIDECARS: tuple[str, ...] = ("meta/x_metaworld.json",)
 """Older names of :data:`DATASET_SIDECAR`, still read (recordings made before the rename)."""
+
+CALIBRATION_FILE = "meta/calibration.json"
+"""File, relative to a dataset root, with its depth cameras' calibration (``lerobot-ximitator-depth-to-cloud``
+reads it when no ``--calibration`` is given; the recorder writes it for RGB-D recordings)."""

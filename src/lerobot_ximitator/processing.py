@@ -45,6 +45,7 @@ from lerobot.processor import (
 from lerobot.processor.converters import to_tensor
 from lerobot.processor.factory import make_policy_processor_pipelines
 
+from lerobot_ximitator.depth_step import DepthToPointCloudStep
 from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
 from lerobot_ximitator.pose import POSE_DIM, num_objects
 
@@ -192,17 +193,21 @@ def make_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    """Rename -> AddBatch -> Device -> Normalize, and Unnormalize -> Device(cpu).
+    """Rename -> AddBatch -> [DepthToPointCloud] -> Device -> Normalize, and Unnormalize -> Device(cpu).
 
     The step names are LeRobot's standard ones (``rename_observations_processor``,
     ``device_processor``, ...) so lerobot-eval's overrides apply. ``target_features`` are normalised
     in addition to the config's inputs and outputs (X- policies: ``observation.object_pose``, a
     training target that is not a policy input). The normaliser starts on the policy's device, so
-    the first batch does not move (and rebuild) its stats.
+    the first batch does not move (and rebuild) its stats. A config with ``depth_cloud`` (a dataset made
+    from depth images) gets the step that makes the cloud from a robot's or env's depth images.
     """
+    depth_cloud = getattr(config, "depth_cloud", None)
     input_steps = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
+        # On the CPU, before the device step: the cloud is made with NumPy (depth_step.py).
+        *([DepthToPointCloudStep(**depth_cloud)] if depth_cloud else []),
         DeviceProcessorStep(device=config.device),
         PointCloudPoseNormalizerStep(
             features={**config.input_features, **config.output_features},

@@ -5,6 +5,7 @@ command                                module
 =====================================  ====================================
 ``lerobot-ximitator-record``           :mod:`.record`
 ``lerobot-ximitator-convert-minari``   :mod:`.convert_minari`
+``lerobot-ximitator-depth-to-cloud``   :mod:`.depth_to_cloud`
 ``lerobot-ximitator-pose-eval``        :mod:`.pose_eval`
 ``lerobot-ximitator-viz``              :mod:`.viz`
 ``lerobot-ximitator-reproduce``        :mod:`.reproduce`

@@ -55,6 +55,7 @@ from lerobot_ximitator.data.writer import (
 )
 from lerobot_ximitator.envs.families import env_family
 from lerobot_ximitator.envs.x_robotics_config import AdroitObservationConfig, FetchObservationConfig
+from lerobot_ximitator.features import CALIBRATION_FILE
 from lerobot_ximitator.observation.config import ObservationConfig
 
 
@@ -246,6 +247,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
     rejected = dict.fromkeys(tasks, 0)
     t_start = time.perf_counter()
     features = dataset_features(cfg.obs, cfg.dataset.image_mode, n_objects, actions[tasks[0]])
+    calibration: dict[str, Any] | None = None  # obs.depth: the depth camera as a calibration file holds it
     writer = DatasetWriter(root, cfg.dataset, family.fps, features, family.robot_type, cfg.overwrite)
     with writer:
         bar = tqdm(total=cfg.num_episodes * len(tasks), desc="episodes", unit="ep", disable=not cfg.progress)
@@ -265,6 +267,9 @@ def record(cfg: RecordConfig) -> RecordSummary:
                         continue
                     # episode_index counts the saved episodes of the whole dataset, in order.
                     index = writer.add_episode(frames)
+                    if cfg.obs.depth and calibration is None:
+                        camera = env.builder.camera_calibration()
+                        calibration = {"cameras": {cfg.obs.camera_name: camera.to_dict()}}
                     episodes.append(
                         {"episode_index": index, "task": task, "seed": seed, "frames": len(frames)}
                     )
@@ -285,25 +290,28 @@ def record(cfg: RecordConfig) -> RecordSummary:
         bar.close()
         if writer.frames == 0:
             raise RuntimeError("No successful expert episode: nothing to write.")
-        writer.commit(
-            {
-                "env_type": family.env_type,
-                "fps": family.fps,
-                "tasks": tasks,
-                "targets": {t: [str(s) for s in family.targets(t)] for t in tasks},
-                # Resolved values: a config compares equal to any other that gives the same observations.
-                "obs": cfg.obs.to_dict(),
-                "obs_preset": cfg.obs.preset,
-                "seed": cfg.seed,
-                "steps_after_success": cfg.steps_after_success,
-                "episode_length": {t: cfg.episode_length or family.episode_length(t) for t in tasks},
-                "kept": kept,
-                "rejected": rejected,
-                # Per episode_index: the eval env of its task, reset(seed=seed), reproduces its first
-                # frame, and the task's scripted expert from there the whole episode.
-                "episodes": episodes,
-            }
-        )
+        sidecar = {
+            "env_type": family.env_type,
+            "fps": family.fps,
+            "tasks": tasks,
+            "targets": {t: [str(s) for s in family.targets(t)] for t in tasks},
+            # Resolved values: a config compares equal to any other that gives the same observations.
+            "obs": cfg.obs.to_dict(),
+            "obs_preset": cfg.obs.preset,
+            "seed": cfg.seed,
+            "steps_after_success": cfg.steps_after_success,
+            "episode_length": {t: cfg.episode_length or family.episode_length(t) for t in tasks},
+            "kept": kept,
+            "rejected": rejected,
+            # Per episode_index: the eval env of its task, reset(seed=seed), reproduces its first
+            # frame, and the task's scripted expert from there the whole episode.
+            "episodes": episodes,
+        }
+        extra = {}
+        if calibration is not None:  # the camera's intrinsics and pose, for lerobot-ximitator-depth-to-cloud
+            sidecar["calibration"] = calibration
+            extra[CALIBRATION_FILE] = calibration
+        writer.commit(sidecar, extra)
     summary = RecordSummary(
         root, kept, rejected, writer.frames, time.perf_counter() - t_start, recovered=writer.recovered
     )

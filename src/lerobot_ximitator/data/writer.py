@@ -72,15 +72,31 @@ def dataset_features(
     obs: ObservationConfig, image_mode: str, n_objects: int, action_names: list[str] | None = None
 ) -> dict[str, dict[str, Any]]:
     """LeRobotDataset feature spec of a recording (``n_objects`` targets per frame, ``image_mode``
-    ``video|image|none``, actions named ``action_names``; default MetaWorld's four)."""
+    ``video|image|none``, actions named ``action_names``; default MetaWorld's four).
+
+    With ``obs.depth``: no point cloud, but ``camera_name``'s depth as LeRobot stores a RealSense's,
+    ``observation.images.<camera>_depth`` (H, W, 1) with ``info.is_depth_map`` (uint16 millimetres in,
+    LeRobot's 12-bit depth video out), next to that camera's colour image.
+    """
     o = obs
     action_names = list(action_names or ACTION_NAMES)
-    feats: dict[str, dict[str, Any]] = {
-        POINT_CLOUD: {
+    feats: dict[str, dict[str, Any]] = {}
+    if o.depth:
+        if image_mode == "none":
+            raise ValueError("obs.depth records depth images: give --dataset.image_mode=video (or image)")
+        feats[f"{IMAGES}.{o.camera_name}_depth"] = {
+            "dtype": image_mode,
+            "shape": (o.image_height, o.image_width, 1),
+            "names": ["height", "width", "channels"],
+            "info": {"is_depth_map": True},
+        }
+    else:
+        feats[POINT_CLOUD] = {
             "dtype": "float32",
             "shape": (o.num_points, o.point_dim),
             "names": o.point_names,
-        },
+        }
+    feats.update({
         "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
         OBJECT_POSE: {
             "dtype": "float32",
@@ -88,7 +104,7 @@ def dataset_features(
             "names": pose_feature_names(n_objects, frame="world"),
         },
         "action": {"dtype": "float32", "shape": (len(action_names),), "names": action_names},
-    }
+    })  # fmt: skip
     if image_mode != "none":
         for key in image_keys(o):
             feats[key] = {
@@ -102,13 +118,18 @@ def dataset_features(
 def dataset_frame(
     obs: dict[str, Any], pose: np.ndarray, action: np.ndarray, task: str, with_image: bool
 ) -> dict:
+    """One dataset frame of an env observation (point cloud or depth images, state, pose, action, images)."""
     frame = {
-        POINT_CLOUD: obs["point_cloud"],
         "observation.state": obs["agent_pos"],
         OBJECT_POSE: pose,
         "action": action,
         "task": task,
     }
+    if "point_cloud" in obs:
+        frame[POINT_CLOUD] = obs["point_cloud"]
+    for key in obs:
+        if key.endswith("_depth"):  # an RGB-D camera's depth (obs.depth), named as LeRobot names it
+            frame[f"{IMAGES}.{key}"] = obs[key]
     if with_image:
         pixels = obs["pixels"]
         if isinstance(pixels, dict):  # --obs.cameras: {camera: (H, W, 3)}
@@ -360,12 +381,15 @@ class DatasetWriter:
         self.frames += len(frames)
         return self.episodes - 1
 
-    def commit(self, sidecar: dict[str, Any]) -> None:
-        """Finalize, write ``sidecar`` to :data:`~lerobot_ximitator.features.DATASET_SIDECAR` and install the dataset at the root."""
+    def commit(self, sidecar: dict[str, Any], extra_files: dict[str, Any] | None = None) -> None:
+        """Finalize, write ``sidecar`` to :data:`~lerobot_ximitator.features.DATASET_SIDECAR` (and each of
+        ``extra_files``, ``{path relative to the root: JSON object}``) and install the dataset at the root."""
         if self.frames == 0:
             raise RuntimeError("No episode to write: nothing was installed.")
         self.ds.finalize()
         write_json_atomic(self.tmp / DATASET_SIDECAR, sidecar)
+        for rel, obj in (extra_files or {}).items():
+            write_json_atomic(self.tmp / rel, obj)
         images = self.tmp / "images"
         if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind

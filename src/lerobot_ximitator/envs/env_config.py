@@ -9,6 +9,7 @@ from typing import Any
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import OBS_IMAGE, OBS_IMAGES
 
+from lerobot_ximitator.features import POINT_CLOUD
 from lerobot_ximitator.observation.config import ObservationConfig
 
 
@@ -35,6 +36,19 @@ def set_observation_features(
     for key, policy_key in images.items():
         features[key] = image
         features_map[key] = policy_key
+    depth = f"{obs.camera_name}_depth"
+    for table in (features, features_map):
+        for key in [k for k in table if k.endswith("_depth") and k != depth]:
+            del table[key]
+    if obs.depth:  # an RGB-D camera: its depth image instead of the cloud (the policy makes the cloud)
+        features.pop("point_cloud", None)
+        features_map.pop("point_cloud", None)
+        features[depth] = PolicyFeature(type=FeatureType.VISUAL, shape=(obs.image_height, obs.image_width, 1))
+        features_map[depth] = f"{OBS_IMAGES}.{depth}"
+        return
+    features.pop(depth, None)
+    features_map.pop(depth, None)
+    features_map["point_cloud"] = POINT_CLOUD
     # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
     features["point_cloud"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.num_points, obs.point_dim))
 
@@ -59,11 +73,14 @@ class PointCloudEnvConfigMixin:
     def get_env_processors(self):
         """Env pre-processor that announces ``obs`` in each transition's ``info``, so a policy trained on
         differently made observations fails clearly (:mod:`lerobot_ximitator.observation.settings`)."""
-        from lerobot.processor import PolicyProcessorPipeline
+        from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
 
         from lerobot_ximitator.observation.settings import ObservationSettingsInfoStep
 
-        return (
-            PolicyProcessorPipeline(steps=[ObservationSettingsInfoStep(settings=self.obs.to_dict())]),
-            PolicyProcessorPipeline(steps=[]),
-        )
+        steps = [ObservationSettingsInfoStep(settings=self.obs.to_dict())]
+        if self.obs.depth:
+            # lerobot-eval names a non-image env key observation.<key>; datasets and robots name a depth
+            # camera observation.images.<camera>_depth: rename, so a policy sees the robot's key.
+            depth = f"{self.obs.camera_name}_depth"
+            steps.append(RenameObservationsProcessorStep(rename_map={f"observation.{depth}": f"{OBS_IMAGES}.{depth}"}))
+        return PolicyProcessorPipeline(steps=steps), PolicyProcessorPipeline(steps=[])

@@ -20,7 +20,15 @@ from gymnasium import spaces
 from lerobot_ximitator.observation.config import ObservationConfig
 
 OBSERVATION_KEYS = ("pixels", "point_cloud", "agent_pos")
-"""Keys of the env's observation dict (``object_pose`` is deliberately absent)."""
+"""Keys of the env's observation dict (``object_pose`` is deliberately absent). With ``obs.depth`` the
+depth image ``<camera_name>_depth`` replaces ``point_cloud`` (:func:`depth_observation_key`)."""
+
+
+def depth_observation_key(config: ObservationConfig) -> str:
+    """The env's observation key of ``camera_name``'s depth image in depth mode: ``<camera_name>_depth``,
+    as a LeRobot robot names a RealSense's depth (``lerobot-eval`` makes it ``observation.<key>``; the env
+    processor renames it to ``observation.images.<key>``, the dataset feature's name)."""
+    return f"{config.camera_name}_depth"
 
 
 def observation_space_for(config: ObservationConfig) -> spaces.Dict:
@@ -33,6 +41,15 @@ def observation_space_for(config: ObservationConfig) -> spaces.Dict:
     pixels: spaces.Space = image
     if config.cameras:
         pixels = spaces.Dict(OrderedDict((name, image) for name in config.cameras))
+    if config.depth:
+        hw1 = (config.image_height, config.image_width, 1)
+        return spaces.Dict(
+            {
+                "pixels": pixels,
+                depth_observation_key(config): spaces.Box(0, 65535, hw1, dtype=np.uint16),
+                "agent_pos": spaces.Box(-np.inf, np.inf, (config.state_dim,), dtype=np.float32),
+            }
+        )
     return spaces.Dict(
         {
             "pixels": pixels,
@@ -140,6 +157,8 @@ class PointCloudEnv(gym.Env):
         full = self.builder.build()
         self._last_pixels = full["pixels"]
         self._last_pose = full.pop("object_pose")
+        if "depth" in full:
+            full[depth_observation_key(self.obs_config)] = full.pop("depth")
         return full
 
     @property

@@ -3,19 +3,11 @@
 Shared by the recorder and every eval env (``x_metaworld``, ``x_adroit``, ``x_fetch``), so a policy sees
 at test time exactly what it saw in training. An env supplies a :class:`~.scene.Scene` (its model,
 data, target frames, goal markers, flipped cameras); everything else comes from
-:class:`~.config.ObservationConfig`. :meth:`MujocoObservationBuilder.build` returns
-
-* ``pixels``      uint8 (H, W, 3): RGB from ``config.camera_name``, upright; with ``config.cameras`` a dict
-  ``{camera: uint8 (H, W, 3)}`` of those cameras instead (each upright; same render size);
-* ``point_cloud`` float32 (P, 3) or (P, 6): world-frame xyz (+ rgb in [0, 1]) from the depth image of the
-  same camera and the same render pass, cropped to the box ``config.crop_min/crop_max`` (tested in the crop
-  frame, see :class:`~.config.ObservationConfig`) and reduced to P points by farthest point sampling
-  (padded by repetition if fewer survive the crop), with up to ``config.goal_points`` of them reserved
-  for the visible pixels of the scene's goal markers (:mod:`.camera`, :mod:`.sampling`);
-* ``agent_pos``   float32 (D,): robot state, see ``ObservationConfig.state`` (:mod:`.readers`);
-* ``object_pose`` float32 (9n,): ground-truth poses ``[t(3), R[:,0], R[:,1]]`` of the scene's target
-  objects in the world frame. The recorder stores it; the eval envs put it in ``info`` only, never in
-  the observation.
+:class:`~.config.ObservationConfig`. :meth:`MujocoObservationBuilder.build` returns ``pixels`` (upright
+RGB of one or more cameras), ``point_cloud`` (world-frame points of ``camera_name``'s depth in the same
+render pass, cropped and sampled to P: :mod:`.camera`, :mod:`.sampling`) or, in depth mode, that
+camera's ``depth``, ``agent_pos`` (:mod:`.readers`) and ``object_pose`` (ground truth, which the eval
+envs put in ``info`` only, never in the observation).
 
 Everything is a deterministic function of the MuJoCo state (FPS starts at a fixed index). The
 MetaWorld scene is :mod:`lerobot_ximitator.envs.metaworld_sim`, Adroit's and Fetch's
@@ -41,7 +33,13 @@ from lerobot_ximitator.observation.camera import (
     sphere_pixel_mask,
 )
 from lerobot_ximitator.observation.config import ObservationConfig
-from lerobot_ximitator.observation.readers import read_object_pose, resolve_target, state_reader
+from lerobot_ximitator.observation.depth import CameraCalibration, depth_to_millimetres
+from lerobot_ximitator.observation.readers import (
+    read_camera_calibration,
+    read_object_pose,
+    resolve_target,
+    state_reader,
+)
 from lerobot_ximitator.observation.sampling import sample_indices, sample_with_reserve
 from lerobot_ximitator.observation.scene import Scene
 from lerobot_ximitator.pose import POSE_DIM
@@ -390,7 +388,9 @@ class MujocoObservationBuilder:
             ``{"pixels": (H, W, 3) uint8, "point_cloud": (P, 3|6) float32, "agent_pos": (D,) float32,
             "object_pose": (9n,) float32}``; the arrays are fresh copies. With ``config.cameras``,
             ``pixels`` is ``{camera: (H, W, 3) uint8}`` (:meth:`render_cameras`); ``timings_ms["render"]``
-            then also counts the extra cameras' passes (``timings_ms["cameras"]``).
+            then also counts the extra cameras' passes (``timings_ms["cameras"]``). With ``config.depth``,
+            ``depth`` (H, W, 1) uint16 millimetres of ``camera_name``, upright, replaces ``point_cloud``
+            (:meth:`camera_calibration` says how to unproject it).
         """
         t0 = time.perf_counter()
         # Positions (xpos, site/cam poses) must match qpos: MetaWorld's reset writes object qpos
@@ -403,16 +403,18 @@ class MujocoObservationBuilder:
         tc = time.perf_counter()
         pixels = self.render_cameras(rgb) if self.image_cameras else self.to_upright(rgb)
         t1 = time.perf_counter()
-        cropped, on_goal = self.crop_and_mark(rgb, depth)
-        t2 = time.perf_counter()
-        cloud, _ = self.sample(cropped, on_goal)
-        t3 = time.perf_counter()
-        obs = {
-            "pixels": pixels,
-            "point_cloud": np.ascontiguousarray(cloud, dtype=np.float32),
-            "agent_pos": self.agent_pos(),
-            "object_pose": self.object_pose(),
-        }
+        obs: dict[str, Any] = {"pixels": pixels}
+        if self.config.depth:  # an RGB-D camera's output instead of the cloud
+            obs["depth"] = depth_to_millimetres(self.to_upright(depth))[..., None]
+            t2 = t3 = time.perf_counter()
+        else:
+            cropped, on_goal = self.crop_and_mark(rgb, depth)
+            t2 = time.perf_counter()
+            cloud, _ = self.sample(cropped, on_goal)
+            t3 = time.perf_counter()
+            obs["point_cloud"] = np.ascontiguousarray(cloud, dtype=np.float32)
+        obs["agent_pos"] = self.agent_pos()
+        obs["object_pose"] = self.object_pose()
         t4 = time.perf_counter()
         self.timings_ms = {
             "render": (t1 - t0) * 1e3,
@@ -423,6 +425,15 @@ class MujocoObservationBuilder:
         if self.image_cameras:
             self.timings_ms["cameras"] = (t1 - tc) * 1e3
         return obs
+
+    def camera_calibration(self) -> CameraCalibration:
+        """The calibration of ``camera_name`` as the observation shows it (upright), in the world frame:
+        what a real RGB-D camera's calibration file holds (:func:`~.readers.read_camera_calibration`)."""
+        cfg = self.config
+        color = cfg.camera_name if cfg.camera_name in self.image_cameras else None
+        return read_camera_calibration(
+            self.model, self.data, self.cam_id, cfg.image_height, cfg.image_width, self._flip, color
+        )
 
     def close(self) -> None:
         """Free the renderer (idempotent)."""

@@ -1,16 +1,52 @@
 """Camera geometry, written once: pixel rays, depth to points, the crop box, goal-marker pixels.
 
-Pure NumPy, no simulator: the observation builder (:mod:`.builder`) makes every simulated cloud with
-these functions, and a real RGB-D camera's cloud must come from the same ones, so that a policy sees
-the same kind of points in simulation and on a robot.
+Pure NumPy, no simulator. The simulators' observation builder (:mod:`.builder`) and the real-camera
+depth step (:mod:`.depth`) make every cloud with these functions, so a policy sees the same kind of
+points in simulation and on a robot.
 
-Conventions (MuJoCo's): a camera looks along -z with y up; image row v grows downwards; pixel centres
-are at integer coordinates, so the principal point of an H x W image is ``((W-1)/2, (H-1)/2)``.
+A camera is a pinhole (:class:`Intrinsics`): pixel (u, v) has its centre at integer coordinates (column
+u, row v growing downwards) and looks along the ray ``[(u - cx) / fx, (v - cy) / fy, 1]`` in OpenCV's
+camera frame (x right, y down, z forward), which real cameras (RealSense, OpenCV calibration) use.
+A MuJoCo camera is the pinhole ``fx = fy = 0.5 H / tan(fovy / 2)``, ``(cx, cy) = ((W-1)/2, (H-1)/2)``
+in MuJoCo's camera frame (x right, y up, looking along -z): OpenCV's frame with y and z negated
+(:data:`MUJOCO_FROM_OPENCV`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+MUJOCO_FROM_OPENCV = np.diag([1.0, -1.0, -1.0])
+"""A MuJoCo camera's frame (y up, looking along -z) from OpenCV's (y down, looking along +z)."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """A pinhole camera: image size and intrinsics in pixels (OpenCV's convention, see the module doc)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @classmethod
+    def mujoco(cls, fovy_deg: float, height: int, width: int, offset_px: float = 0.0) -> Intrinsics:
+        """A MuJoCo camera of vertical field of view ``fovy_deg`` rendered at ``height`` x ``width``.
+
+        ``offset_px`` moves the principal point by that many pixels on both axes (0.5: DP3's ``(W/2, H/2)``).
+        """
+        f = camera_focal_px(fovy_deg, height)
+        return cls(width, height, f, f, (width - 1) / 2.0 + offset_px, (height - 1) / 2.0 + offset_px)
+
+    def rays(self) -> np.ndarray:
+        """OpenCV camera-frame points at unit depth (z = 1) for every pixel, row-major: (H*W, 3) float64."""
+        v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
+        rays = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+        return rays.reshape(-1, 3)
 
 
 def camera_focal_px(fovy_deg: float, height: int) -> float:
@@ -19,30 +55,35 @@ def camera_focal_px(fovy_deg: float, height: int) -> float:
 
 
 def pixel_rays(height: int, width: int, fovy_deg: float, offset_px: float = 0.0) -> np.ndarray:
-    """Camera-frame points at unit depth for every pixel, row-major: (H*W, 3) float64.
+    """MuJoCo camera-frame points at unit depth for every pixel, row-major: (H*W, 3) float64.
 
-    MuJoCo cameras look along -z with y up; image row v grows downwards, so
-    ``p_cam = [(u - cx) z / f, -(v - cy) z / f, -z]`` with ``cx = (W-1)/2, cy = (H-1)/2`` (pixel centres).
-    ``offset_px`` moves the principal point by that many pixels on both axes (0.5: DP3's ``(W/2, H/2)``).
+    ``p_cam = [(u - cx) z / f, -(v - cy) z / f, -z]``: :meth:`Intrinsics.rays` of :meth:`Intrinsics.mujoco`
+    turned into MuJoCo's camera frame (the sign flips are exact, so both conventions give the same bits).
     """
-    f = camera_focal_px(fovy_deg, height)
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    cx, cy = (width - 1) / 2.0 + offset_px, (height - 1) / 2.0 + offset_px
-    rays = np.stack([(u - cx) / f, -(v - cy) / f, -np.ones_like(u)], axis=-1)
-    return rays.reshape(-1, 3)
+    return Intrinsics.mujoco(fovy_deg, height, width, offset_px).rays() * np.diag(MUJOCO_FROM_OPENCV)
+
+
+def depth_to_points(
+    depth: np.ndarray, rays: np.ndarray, rotation: np.ndarray, translation: np.ndarray
+) -> np.ndarray:
+    """Unproject a metric depth image (H, W) (or depths (N,)) along ``rays`` (N, 3): (N, 3) float64.
+
+    ``rotation`` (3, 3) (or 9 values, row-major) and ``translation`` (3,) are the camera's pose in the
+    output frame, for rays in the camera's own frame: ``p = (ray * z) @ R.T + t``.
+    """
+    p_cam = rays * np.asarray(depth).reshape(-1, 1).astype(np.float64)
+    return p_cam @ np.asarray(rotation, dtype=np.float64).reshape(3, 3).T + np.asarray(translation, np.float64)
 
 
 def depth_to_world_points(
     depth: np.ndarray, rays: np.ndarray, cam_xpos: np.ndarray, cam_xmat: np.ndarray
 ) -> np.ndarray:
-    """Unproject a metric depth image (H, W) to world-frame points (H*W, 3) float64.
+    """A MuJoCo camera's metric depth image (H, W) -> world-frame points (H*W, 3) float64.
 
-    ``rays`` comes from :func:`pixel_rays`; ``cam_xpos`` (3,) and ``cam_xmat`` (9,) or (3, 3) are the
-    camera's world pose from ``data.cam_xpos`` / ``data.cam_xmat``:
-    ``p_world = p_cam @ R.T + t``.
+    ``rays`` from :func:`pixel_rays`; ``cam_xpos`` (3,) and ``cam_xmat`` (9,) or (3, 3) are the camera's
+    world pose from ``data.cam_xpos`` / ``data.cam_xmat`` (:func:`depth_to_points`).
     """
-    p_cam = rays * depth.reshape(-1, 1).astype(np.float64)
-    return p_cam @ np.asarray(cam_xmat, dtype=np.float64).reshape(3, 3).T + np.asarray(cam_xpos, np.float64)
+    return depth_to_points(depth, rays, cam_xmat, cam_xpos)
 
 
 def crop_mask(

@@ -107,6 +107,13 @@ class ObservationConfig:
             ``camera_name`` shows the moved view). Names from :data:`METAWORLD_CAMERAS`, no repeats. CLI:
             ``--obs.cameras='[corner2,gripperPOV]'`` or ``--obs.cameras=corner2,gripperPOV``
             (a string is split at commas).
+        depth: observe as an RGB-D camera does, instead of giving a point cloud: ``camera_name``'s depth
+            image as uint16 millimetres (H, W, 1) (LeRobot's ``<camera>_depth`` of a RealSense with
+            ``use_depth=True``; 0 where nothing lies within 65.5 m), upright and registered pixel for
+            pixel to that camera's colour image, which is then always ``observation.images.<camera_name>``
+            (``cameras`` defaults to ``[camera_name]`` and must list it). No ``point_cloud``: a policy
+            makes it from the depth with its calibration (docs/rgbd.md). The crop and sampling fields
+            above still say how (the recorder writes them, with the camera's calibration, to the sidecar).
     """
 
     preset: str = "default"
@@ -130,6 +137,7 @@ class ObservationConfig:
     # RGB cameras, one observation.images.<camera> each: [corner2,gripperPOV] or corner2,gripperPOV
     # (a string is split at commas, as LeRobot's multi-camera envs do). Unset: one observation.image.
     cameras: list[str] | str | None = None
+    depth: bool | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -147,6 +155,8 @@ class ObservationConfig:
             if isinstance(value, tuple):
                 setattr(self, name, list(value))
         self.cameras = _camera_list(self.cameras)
+        if self.depth and self.cameras == []:
+            self.cameras = [self.camera_name]  # the colour image registered to the depth, named as LeRobot does
         self.validate()
 
     def validate(self) -> None:
@@ -187,6 +197,11 @@ class ObservationConfig:
                 "it is how many of the num_points points are reserved for the goal markers"
             )
         _check_cameras(self.cameras, self.env_family)
+        if self.depth and self.camera_name not in self.cameras:
+            raise ValueError(
+                f"depth=true records camera_name {self.camera_name!r}'s depth next to its colour image: list it in "
+                f"cameras (got {self.cameras}), e.g. --obs.cameras='[{self.camera_name}]'"
+            )
         family_cameras = ENV_CAMERAS[self.env_family]
         if self.camera_name not in family_cameras:
             raise ValueError(

@@ -111,6 +111,8 @@ _DEFAULT_PRESET: dict[str, Any] = {
     "goal_markers_at_target": False,
     # No extra RGB cameras: one image (`pixels` -> observation.image) from camera_name.
     "cameras": [],
+    # A point cloud, not an RGB-D camera's depth image.
+    "depth": False,
 }
 
 _DP3_EXACT_PRESET: dict[str, Any] = {

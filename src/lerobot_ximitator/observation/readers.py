@@ -2,7 +2,8 @@
 
 * :func:`resolve_target` / :func:`read_object_pose`: a :class:`~.scene.TargetSpec` (body, joint, geom or
   site) resolved once to a MuJoCo frame, and the 9-d poses of such frames;
-* :func:`state_reader`: ``ObservationConfig.state`` as a function ``data -> agent_pos``.
+* :func:`state_reader`: ``ObservationConfig.state`` as a function ``data -> agent_pos``;
+* :func:`read_camera_calibration`: a MuJoCo camera as a real RGB-D camera's calibration.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from lerobot_ximitator.observation.camera import MUJOCO_FROM_OPENCV, Intrinsics
+from lerobot_ximitator.observation.depth import CameraCalibration
 from lerobot_ximitator.observation.presets import ADROIT_HAND_JOINTS
 from lerobot_ximitator.observation.scene import TargetSpec
 from lerobot_ximitator.pose import pose9d_from_matrix_np
@@ -128,3 +131,24 @@ def state_reader(model: Any, state: str, scene: str = "this env") -> Callable[[A
         )
         return lambda d: np.concatenate([d.site_xpos[grip], d.qpos[fingers_adr]]).astype(np.float32)
     raise ValueError(f"Unknown observation state {state!r}")
+
+
+def read_camera_calibration(
+    model: Any, data: Any, cam_id: int, height: int, width: int, flipped: bool, color: str | None
+) -> CameraCalibration:
+    """MuJoCo camera ``cam_id`` rendered at ``height`` x ``width`` as a pinhole in OpenCV's camera frame,
+    posed in the world frame (``data.cam_xpos`` / ``cam_xmat``, read now: a camera on a moving body has
+    another pose at every step), depth in millimetres, ``color`` the colour camera registered to it.
+
+    ``flipped``: the image is turned upright by flipping both axes, i.e. the camera turned half a turn
+    about its optical axis (x and y negated).
+    """
+    fovy = float(model.cam_fovy[cam_id])
+    rot = np.asarray(data.cam_xmat[cam_id], np.float64).reshape(3, 3) @ MUJOCO_FROM_OPENCV
+    if flipped:
+        rot = rot @ np.diag([-1.0, -1.0, 1.0])
+    to_world = np.eye(4)
+    to_world[:3, :3], to_world[:3, 3] = rot, data.cam_xpos[cam_id]
+    intr = Intrinsics.mujoco(fovy, height, width)
+    return CameraCalibration(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, to_world.tolist(),
+                             depth_unit_m=0.001, color=color)  # fmt: skip

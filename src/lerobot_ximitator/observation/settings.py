@@ -25,6 +25,9 @@ from lerobot.processor import InfoProcessorStep
 from lerobot_ximitator.features import DATASET_SIDECAR, LEGACY_DATASET_SIDECARS
 from lerobot_ximitator.observation.config import ObservationConfig
 
+DEPTH_CLOUD_KEY = "depth_cloud"
+"""Sidecar key of a dataset whose clouds were made from depth images: ``{"calibration", "settings"}``."""
+
 INFO_KEY = "x_observation_settings"
 """Key of the env's observation settings in a transition's / batch's ``info`` dict."""
 
@@ -78,9 +81,13 @@ def adopt_dataset_observation_settings(config: Any, dataset_meta: Any) -> None:
     ``dataset_meta`` is what lerobot-train passes to a policy's constructor (None when the policy is
     loaded for evaluation: the settings then come from the saved config).
     """
-    settings = read_dataset_observation_settings(getattr(dataset_meta, "root", None))
+    root = getattr(dataset_meta, "root", None)
+    settings = read_dataset_observation_settings(root)
     if settings is not None:
         config.observation_settings = settings
+    depth_cloud = (read_dataset_sidecar(root) or {}).get(DEPTH_CLOUD_KEY)
+    if depth_cloud is not None and hasattr(config, "depth_cloud"):
+        config.depth_cloud = depth_cloud  # the preprocessor makes the cloud from depth the same way
 
 
 def resolved(settings: dict[str, Any]) -> dict[str, Any]:

@@ -59,6 +59,11 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
             state...), copied from the dataset's sidecar (``meta/ximitator.json``) when the policy is built for
             training; an env that announces other settings is refused at evaluation. None: unknown.
         check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
+        depth_cloud: how the training clouds were made from depth images (the cameras' calibration, the
+            crop and sampling: ``{"calibration": ..., "settings": ...}``), copied from the dataset's sidecar
+            when ``lerobot-ximitator-depth-to-cloud`` made the dataset; the preprocessor then makes the
+            cloud from a robot's or env's depth images the same way (docs/rgbd.md). None: the observation
+            has the cloud already.
         optimizer_*, scheduler_*: AdamW and LeRobot's diffusers LR schedule (``grad_clip_norm`` 0 =
             no clipping).
     """
@@ -85,6 +90,7 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
 
     observation_settings: dict[str, Any] | None = None
     check_observation_settings: bool = True
+    depth_cloud: dict[str, Any] | None = None
 
     optimizer_lr: float = 1e-4
     optimizer_betas: tuple[float, float] = (0.95, 0.999)

@@ -241,3 +241,45 @@ def test_the_step_saves_its_calibration_with_the_pipeline_and_loads_back(tmp_pat
     a = pipe.steps[0].observation(dict(obs))[POINT_CLOUD]
     b = loaded.steps[0].observation(dict(obs))[POINT_CLOUD]
     assert a.shape == (1, 32, 3) and torch.equal(a, b)
+
+
+def test_realsense_calibration_reads_the_depth_streams_intrinsics_and_unit(monkeypatch):
+    """With a stand-in for pyrealsense2's API (no camera here): the fields land where they belong."""
+    import sys
+    import types
+
+    from lerobot_ximitator.observation.depth import realsense_calibration
+
+    calls = []
+    intr = types.SimpleNamespace(width=W, height=H, fx=600.0, fy=601.0, ppx=31.5, ppy=23.5)
+
+    class Pipeline:
+        def start(self, config):
+            calls.append(("start", config.streams))
+            sensor = types.SimpleNamespace(get_depth_scale=lambda: 0.0001)
+            device = types.SimpleNamespace(first_depth_sensor=lambda: sensor)
+            stream = types.SimpleNamespace(
+                as_video_stream_profile=lambda: types.SimpleNamespace(get_intrinsics=lambda: intr)
+            )
+            return types.SimpleNamespace(get_stream=lambda kind: stream, get_device=lambda: device)
+
+        def stop(self):
+            calls.append(("stop",))
+
+    class Config:
+        def __init__(self):
+            self.streams = []
+
+        def enable_device(self, serial):
+            self.streams.append(("device", serial))
+
+        def enable_stream(self, *args):
+            self.streams.append(args)
+
+    rs = types.SimpleNamespace(config=Config, pipeline=Pipeline, stream=types.SimpleNamespace(depth="depth"),
+                               format=types.SimpleNamespace(z16="z16"))  # fmt: skip
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    pose = calib().camera_to_base
+    got = realsense_calibration("123", W, H, 30, pose)
+    assert got == CameraCalibration(W, H, 600.0, 601.0, 31.5, 23.5, pose, depth_unit_m=0.0001)
+    assert calls == [("start", [("device", "123"), ("depth", W, H, "z16", 30)]), ("stop",)]

@@ -143,6 +143,32 @@ def parse_calibration(data: Any, source: str = "the calibration") -> dict[str, C
     return out
 
 
+def realsense_calibration(
+    serial: str | None, width: int, height: int, fps: int, camera_to_base: list[list[float]]
+) -> CameraCalibration:
+    """A connected RealSense's depth-stream calibration (needs ``pyrealsense2``: the ``realsense`` extra).
+
+    Starts the depth stream at ``width`` x ``height`` @ ``fps`` (the settings you record with), reads its
+    intrinsics and depth unit, and stops it. ``camera_to_base`` comes from your extrinsic calibration.
+    """
+    try:
+        import pyrealsense2 as rs
+    except ImportError as e:
+        raise ImportError("realsense_calibration needs pyrealsense2: pip install -e '.[realsense]'") from e
+    config = rs.config()
+    if serial:
+        config.enable_device(serial)
+    config.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
+    pipeline = rs.pipeline()
+    profile = pipeline.start(config)
+    try:
+        intr = profile.get_stream(rs.stream.depth).as_video_stream_profile().get_intrinsics()
+        unit = float(profile.get_device().first_depth_sensor().get_depth_scale())
+    finally:
+        pipeline.stop()
+    return CameraCalibration(intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy, camera_to_base, unit)
+
+
 @dataclass
 class CloudSettings:
     """How depth pixels become the policy's cloud (the real-camera twin of the simulators' crop and sampling).

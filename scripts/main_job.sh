@@ -9,6 +9,8 @@
 # EVAL_EPISODES, OUT, OBS_PRESET (observation preset, the same for recording and evaluation: default, dp3 or
 # dp3_exact; see docs/metaworld.md). The defaults are sized for 2 CPU cores (see docs/results.md, "The demo run", for the
 # time and result); the measured results use OBS_PRESET=default.
+# DEPTH=1 (point-cloud policies): record an RGB-D camera instead of the cloud (--obs.depth=true), make the cloud
+# copy with lerobot-ximitator-depth-to-cloud, train on it, and evaluate with depth observations (docs/rgbd.md).
 # x_rise / rise train at the CPU preset (--policy.preset=cpu: half-width sparse encoder, d 256, UNet (128, 256)).
 # x_act / act record CAMERAS (video) at IMAGE x IMAGE pixels and train at ACT_ARGS: the CPU-sized ACT, the
 # paper's chunking (H 48, K 8), lr 1e-4, and no ImageNet download (pretrained_backbone_weights=null).
@@ -18,10 +20,11 @@ cd "$(dirname "$0")/.."
 POLICY=${POLICY:-x_dp3}
 TASK=${TASK:-door-open-v3}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-2000}
+STEPS=${STEPS:-1000}
 BATCH=${BATCH:-32}
 EVAL_EPISODES=${EVAL_EPISODES:-10}
 OBS_PRESET=${OBS_PRESET:-default}
+DEPTH=${DEPTH:-0}
 OUT=${OUT:-outputs/main_job/${TASK}_${POLICY}}
 CAMERAS=${CAMERAS:-[corner2,gripperPOV]}
 IMAGE=${IMAGE:-64}
@@ -43,6 +46,10 @@ case "$POLICY" in
     POLICY_ARGS=("${ACT_ARGS[@]}") ;;
   *) echo "POLICY must be x_dp3, dp3, x_rise, rise, x_act or act, got '$POLICY'" >&2; exit 2 ;;
 esac
+if [ "$DEPTH" = 1 ]; then
+  case "$POLICY" in x_act|act) echo "DEPTH=1 is for the point-cloud policies, not $POLICY" >&2; exit 2 ;; esac
+  OBS_ARGS+=(--obs.depth=true); IMAGE_MODE=video
+fi
 ENV_OBS_ARGS=("${OBS_ARGS[@]/--obs./--env.obs.}")
 
 bash scripts/setup.sh
@@ -56,10 +63,18 @@ $BIN/lerobot-ximitator-record --task="$TASK" --num_episodes="$EPISODES" --seed=0
   --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
   --dataset.image_mode="$IMAGE_MODE" --overwrite=true
 
+DATA_ID="local/x_metaworld_${TASK}"; DATA_ROOT="$OUT/dataset"
+if [ "$DEPTH" = 1 ]; then
+  echo "== 1b/4 depth images -> point clouds (lerobot-ximitator-depth-to-cloud)"
+  $BIN/lerobot-ximitator-depth-to-cloud --repo_id="$DATA_ID" --root="$OUT/dataset" --progress=false \
+    --output.repo_id="${DATA_ID}_cloud" --output.root="$OUT/dataset_cloud" --overwrite=true
+  DATA_ID="${DATA_ID}_cloud"; DATA_ROOT="$OUT/dataset_cloud"
+fi
+
 echo "== 2/4 training $POLICY for $STEPS steps (batch $BATCH)"
 rm -rf "$OUT/train"
 $BIN/lerobot-train --policy.type="$POLICY" \
-  --dataset.repo_id="local/x_metaworld_${TASK}" --dataset.root="$OUT/dataset" \
+  --dataset.repo_id="$DATA_ID" --dataset.root="$DATA_ROOT" \
   --output_dir="$OUT/train" --steps="$STEPS" --batch_size="$BATCH" --save_freq="$STEPS" \
   --log_freq=100 --num_workers=0 "${POLICY_ARGS[@]}" \
   --policy.device=cpu --policy.push_to_hub=false --wandb.enable=false

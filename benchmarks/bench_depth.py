@@ -63,7 +63,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for cams in (["corner2"], ["corner2", "corner3"]):
-        for stride in (1, 2, 4):
+        for stride in (1, 2, 4):  # explicit; the default (None) is 2 at 480x640
             settings = CloudSettings(num_points=512, crop_min=preset.crop_min, crop_max=preset.crop_max,
                                      depth_min=0.1, depth_max=3.0, pixel_stride=stride)  # fmt: skip
             maker = DepthCloudMaker({c: calibs[c] for c in cams}, settings)

@@ -283,3 +283,20 @@ def test_realsense_calibration_reads_the_depth_streams_intrinsics_and_unit(monke
     got = realsense_calibration("123", W, H, 30, pose)
     assert got == CameraCalibration(W, H, 600.0, 601.0, 31.5, 23.5, pose, depth_unit_m=0.0001)
     assert calls == [("start", [("device", "123"), ("depth", W, H, "z16", 30)]), ("stop",)]
+
+
+def test_pixel_stride_defaults_to_every_pixel_below_480_rows_and_every_other_at_640x480():
+    auto = CloudSettings()
+    assert (auto.stride(128, 128), auto.stride(479, 640), auto.stride(480, 640), auto.stride(720, 1280)) == (
+        1,
+        1,
+        2,
+        3,
+    )
+    assert CloudSettings(pixel_stride=1).stride(480, 640) == 1
+    big = calib(width=640, height=480, cx=319.5, cy=239.5)
+    depth = np.full((480, 640), 1000, np.uint16)
+    wide = {"crop_min": [-99, -99, -1], "crop_max": [99, 99, 1]}  # keep the whole view
+    every_other = DepthCloudMaker({"front": big}, settings(**wide)).camera_points("front", depth)
+    every = DepthCloudMaker({"front": big}, settings(pixel_stride=1, **wide)).camera_points("front", depth)
+    assert len(every_other) == 240 * 320 and len(every) == 480 * 640

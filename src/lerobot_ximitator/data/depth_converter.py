@@ -55,6 +55,7 @@ class CloudFlags:
     use_rgb: bool | None = None
     fps_bucket_height: int | None = None
     pixel_stride: int | None = None
+    """None: :class:`CloudSettings`' own rule (1 below 480 rows, 2 for 640x480)."""
 
 
 @dataclass

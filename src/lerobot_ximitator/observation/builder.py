@@ -325,29 +325,18 @@ class MujocoObservationBuilder:
         ``build()`` uses :meth:`_crop`, which gives the same kept points without unprojecting the rest.
         """
         keep, _ = self._crop(depth)
-        if self.config.crop_frame == "camera":
-            return self._camera_to_world(self._rays * depth.reshape(-1, 1).astype(np.float64)), keep
         cam_pos, cam_mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
         return depth_to_world_points(depth, self._rays, cam_pos, cam_mat), keep
-
-    def _camera_to_world(self, p_cam: np.ndarray) -> np.ndarray:
-        """Camera-frame points (N, 3) -> world (N, 3) float64, row by row.
-
-        Written element-wise (no matmul), so a point gets bit-identical coordinates whether it is
-        transformed alone, among the kept ones, or with the whole image.
-        """
-        rot = np.asarray(self.data.cam_xmat[self.cam_id], np.float64).reshape(3, 3)
-        pos = np.asarray(self.data.cam_xpos[self.cam_id], np.float64)
-        return p_cam[:, 0:1] * rot[:, 0] + p_cam[:, 1:2] * rot[:, 1] + p_cam[:, 2:3] * rot[:, 2] + pos
 
     def _crop(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(crop mask (H*W,) bool, world points of the kept pixels (N, 3) float64)."""
         cfg = self.config
+        cam_pos, cam_mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
         if cfg.crop_frame == "camera":
             flat = depth.reshape(-1, 1).astype(np.float64)
             keep = crop_mask(self._crop_rays * flat, self._lo, self._hi, self._crop_rot)
-            return keep, self._camera_to_world(self._rays[keep] * flat[keep])
-        cam_pos, cam_mat = self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id]
+            # column by column (camera.depth_to_points): the kept points' bits are the whole image's
+            return keep, depth_to_world_points(flat[keep], self._rays[keep], cam_pos, cam_mat)
         pts = depth_to_world_points(depth, self._rays, cam_pos, cam_mat)
         p_crop = (
             pts

@@ -64,15 +64,28 @@ def pixel_rays(height: int, width: int, fovy_deg: float, offset_px: float = 0.0)
 
 
 def depth_to_points(
-    depth: np.ndarray, rays: np.ndarray, rotation: np.ndarray, translation: np.ndarray
+    depth: np.ndarray,
+    rays: np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray],
+    rotation: np.ndarray,
+    translation: np.ndarray,
 ) -> np.ndarray:
-    """Unproject a metric depth image (H, W) (or depths (N,)) along ``rays`` (N, 3): (N, 3) float64.
+    """Unproject a metric depth image (H, W) (or depths (N,)) along ``rays``: (N, 3) float64.
 
+    ``rays`` (N, 3), or its three columns (each (N,)), which gather faster from a mask.
     ``rotation`` (3, 3) (or 9 values, row-major) and ``translation`` (3,) are the camera's pose in the
-    output frame, for rays in the camera's own frame: ``p = (ray * z) @ R.T + t``.
+    output frame, for rays in the camera's own frame: ``p = R (ray * z) + t``. Written column by column
+    (no matmul): a point gets the same bits whether it is unprojected alone or with the whole image,
+    and a 640x480 image takes a fifth of the time a (N, 3) @ (3, 3) product takes here.
     """
-    p_cam = rays * np.asarray(depth).reshape(-1, 1).astype(np.float64)
-    return p_cam @ np.asarray(rotation, dtype=np.float64).reshape(3, 3).T + np.asarray(translation, np.float64)
+    z = np.asarray(depth).reshape(-1).astype(np.float64)
+    rot = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+    pos = np.asarray(translation, dtype=np.float64)
+    columns = rays if isinstance(rays, tuple) else (rays[:, 0], rays[:, 1], rays[:, 2])
+    cam = [c * z for c in columns]
+    out = np.empty((z.shape[0], 3), dtype=np.float64)
+    for i in range(3):
+        out[:, i] = rot[i, 0] * cam[0] + rot[i, 1] * cam[1] + rot[i, 2] * cam[2] + pos[i]
+    return out
 
 
 def depth_to_world_points(
@@ -96,7 +109,10 @@ def crop_mask(
     xyz = points[:, :3]
     if rotation is not None:
         xyz = xyz @ np.asarray(rotation, dtype=np.float64).T
-    return np.all((xyz >= lo) & (xyz <= hi), axis=1)
+    keep = (xyz[:, 0] >= lo[0]) & (xyz[:, 0] <= hi[0])
+    for i in (1, 2):  # column by column: no (N, 3) temporaries
+        keep &= (xyz[:, i] >= lo[i]) & (xyz[:, i] <= hi[i])
+    return keep
 
 
 def sphere_pixel_mask(

@@ -166,7 +166,9 @@ def realsense_calibration(
         unit = float(profile.get_device().first_depth_sensor().get_depth_scale())
     finally:
         pipeline.stop()
-    return CameraCalibration(intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy, camera_to_base, unit)
+    return CameraCalibration(
+        intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy, camera_to_base, unit
+    )
 
 
 @dataclass
@@ -180,8 +182,10 @@ class CloudSettings:
         crop_rotation: 9 values, row-major: the box is tested on ``q = R p`` (identity: axis-aligned).
         use_rgb: (P, 6) xyz + rgb in [0, 1] from each camera's registered colour image.
         fps_bucket_height: ``h`` of ``fpsample.bucket_fps_kdline_sampling``.
-        pixel_stride: use every k-th pixel row and column (k = 1: every pixel). A 640x480 frame cropped
-            to a table holds ~10^5 points; FPS over them costs tens of milliseconds.
+        pixel_stride: use every k-th pixel row and column (1: every pixel). None: per camera
+            ``max(1, min(H, W) // 240)``, i.e. 1 below 480 rows, 2 for a 640x480 camera. A 640x480 view of
+            a table keeps ~10^5 points after the crop, and FPS over them alone takes ~14 ms on 2 CPU cores;
+            at stride 2 the whole step takes ~6 ms (``benchmarks/results/depth_step.txt``).
     """
 
     num_points: int = 512
@@ -192,10 +196,10 @@ class CloudSettings:
     crop_rotation: list[float] = field(default_factory=lambda: [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
     use_rgb: bool = False
     fps_bucket_height: int = 5
-    pixel_stride: int = 1
+    pixel_stride: int | None = None
 
     def __post_init__(self) -> None:
-        if self.num_points < 1 or self.pixel_stride < 1:
+        if self.num_points < 1 or (self.pixel_stride is not None and self.pixel_stride < 1):
             raise ValueError(
                 f"num_points and pixel_stride must be >= 1, got {self.num_points}, {self.pixel_stride}"
             )
@@ -218,6 +222,10 @@ class CloudSettings:
     @property
     def point_dim(self) -> int:
         return 6 if self.use_rgb else 3
+
+    def stride(self, height: int, width: int) -> int:
+        """The pixel stride for a ``height`` x ``width`` depth image (:attr:`pixel_stride`, or its auto rule)."""
+        return self.pixel_stride if self.pixel_stride is not None else max(1, min(height, width) // 240)
 
 
 def colors_01(rgb: np.ndarray, camera: str | None) -> np.ndarray:
@@ -253,8 +261,11 @@ class DepthCloudMaker:
                 raise ValueError(
                     f"use_rgb needs a registered colour camera per depth camera; {missing} name none ('color')"
                 )
-        s = settings.pixel_stride
-        self._rays = {name: c.intrinsics.rays().reshape(c.height, c.width, 3)[::s, ::s].reshape(-1, 3)
+        # Each ray component as its own contiguous array: three 1-D gathers by the valid mask are ~3x
+        # faster than one (N, 3) row gather.
+        self._strides = {name: settings.stride(c.height, c.width) for name, c in self.calibration.items()}
+        self._rays = {name: tuple(np.ascontiguousarray(a) for a in c.intrinsics.rays().reshape(c.height, c.width, 3)
+                                  [:: self._strides[name], :: self._strides[name]].reshape(-1, 3).T)
                       for name, c in self.calibration.items()}  # fmt: skip
         self._lo = np.asarray(settings.crop_min, np.float64)
         self._hi = np.asarray(settings.crop_max, np.float64)
@@ -273,12 +284,11 @@ class DepthCloudMaker:
                 f"{calib.width}x{calib.height}: calibrate the camera at the resolution it records, or record at "
                 "the calibrated one"
             )
-        z = depth.astype(np.float64) * calib.depth_unit_m
-        if not np.isfinite(z).all():
+        if np.issubdtype(depth.dtype, np.floating) and not np.isfinite(depth).all():
             raise ValueError(f"depth image of camera {name!r} has NaN or infinite values; give depth as the camera "
                              "reports it (0 where it has no measurement)")  # fmt: skip
-        s = cfg.pixel_stride
-        z = z[::s, ::s].reshape(-1)
+        s = self._strides[name]
+        z = depth[::s, ::s].reshape(-1).astype(np.float64) * calib.depth_unit_m
         valid = (z >= cfg.depth_min) & (z <= cfg.depth_max)
         if not valid.any():
             raise ValueError(
@@ -287,7 +297,8 @@ class DepthCloudMaker:
                 "depth_unit_m in the calibration (0.001 for millimetres)"
             )
         t = np.asarray(calib.camera_to_base, np.float64)
-        pts = depth_to_points(z[valid], self._rays[name][valid], t[:3, :3], t[:3, 3])
+        rays = tuple(r[valid] for r in self._rays[name])
+        pts = depth_to_points(z[valid], rays, t[:3, :3], t[:3, 3])
         keep = crop_mask(pts, self._lo, self._hi, self._crop_rot)
         pts = pts[keep]
         if cfg.use_rgb:

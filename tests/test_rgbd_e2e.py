@@ -153,3 +153,25 @@ def test_stock_train_then_eval_from_depth_images(rgbd):
         [*[a for a in common if a != "--env.obs.depth=true"], f"--output_dir={tmp / 'eval_wrong'}"], ok=False
     )
     assert wrong.returncode != 0 and "depth: trained with True, env has False" in wrong.stdout + wrong.stderr
+
+
+def test_the_converter_refuses_a_calibration_of_cameras_the_dataset_lacks(rgbd, tmp_path):
+    from lerobot_ximitator.data.depth_converter import DepthToCloudConfig, convert
+    from lerobot_ximitator.data.writer import RecordDatasetConfig
+
+    calibration = json.loads((rgbd["rgbd"] / CALIBRATION_FILE).read_text())
+    wrist = tmp_path / "wrist.json"
+    wrist.write_text(json.dumps({"cameras": {"wrist": calibration["cameras"]["corner2"]}}))
+    out = RecordDatasetConfig(repo_id="local/x", root=str(tmp_path / "out"))
+    with pytest.raises(
+        ValueError,
+        match=r"calibrates camera\(s\) \['wrist .*depth images: \['observation.images.corner2_depth'\]",
+    ):
+        convert(
+            DepthToCloudConfig(
+                repo_id="local/rgbd", root=str(rgbd["rgbd"]), calibration=str(wrist), output=out
+            )
+        )
+    with pytest.raises(FileNotFoundError, match="pass the cameras' calibration with --calibration"):
+        convert(DepthToCloudConfig(repo_id="local/cloud", root=str(rgbd["cloud"]), output=out))
+    assert not (tmp_path / "out").exists()  # nothing written

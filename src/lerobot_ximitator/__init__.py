@@ -1,7 +1,8 @@
 """lerobot-ximitator: X-Imitator policies (bidirectional action-pose interaction) for LeRobot.
 
 Importing this package (LeRobot does it through the ``lerobot_policy_ximitator`` shim) registers
-the policy types ``dp3``, ``x_dp3``, ``x_act``, ``rise`` and ``x_rise`` and the env types ``x_metaworld``, ``x_adroit`` and ``x_fetch``, and installs the per-feature
+the policy types ``dp3``, ``x_dp3``, ``x_act``, ``rise`` and ``x_rise``, the env types ``x_metaworld``, ``x_adroit`` and
+``x_fetch``, the robot type ``x_metaworld_robot`` and the teleoperator type ``x_metaworld_expert``, and installs the per-feature
 data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 """
 
@@ -14,6 +15,10 @@ from lerobot_ximitator.data import windows as _windows
 # register the env types; need only lerobot (mujoco/metaworld/gymnasium_robotics load lazily)
 from lerobot_ximitator.envs import x_metaworld_config as _x_metaworld_config  # noqa: F401
 from lerobot_ximitator.envs import x_robotics_config as _x_robotics_config  # noqa: F401
+
+# register the simulated robot and its scripted teleoperator (--robot.type / --teleop.type)
+from lerobot_ximitator.envs.sim_robot import config_x_metaworld_expert as _expert_config  # noqa: F401
+from lerobot_ximitator.envs.sim_robot import config_x_metaworld_robot as _robot_config  # noqa: F401
 from lerobot_ximitator.policies.dp3.configuration_dp3 import DP3Config
 from lerobot_ximitator.policies.rise.configuration_rise import RISEConfig
 from lerobot_ximitator.policies.x_act.configuration_x_act import XACTConfig

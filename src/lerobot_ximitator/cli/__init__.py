@@ -6,6 +6,7 @@ command                                module
 ``lerobot-ximitator-record``           :mod:`.record`
 ``lerobot-ximitator-convert-minari``   :mod:`.convert_minari`
 ``lerobot-ximitator-depth-to-cloud``   :mod:`.depth_to_cloud`
+``lerobot-ximitator-add-sim-poses``    :mod:`.add_sim_poses`
 ``lerobot-ximitator-pose-eval``        :mod:`.pose_eval`
 ``lerobot-ximitator-viz``              :mod:`.viz`
 ``lerobot-ximitator-reproduce``        :mod:`.reproduce`

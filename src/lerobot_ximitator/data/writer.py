@@ -265,6 +265,25 @@ def _install(tmp: Path, root: Path, overwrite: bool, token: str) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def staged_dataset(root: Path, overwrite: bool = False):
+    """``with staged_dataset(root) as tmp:`` write a whole dataset into ``tmp`` (a fresh sibling path of
+    ``root`` that does not exist yet), and it is installed at ``root`` when the block ends; an exception or
+    Ctrl-C removes it and leaves ``root`` as it was. For writers that make the dataset themselves (LeRobot's
+    dataset tools); :class:`DatasetWriter` does the same around ``LeRobotDataset.create``."""
+    root = Path(root).expanduser().absolute()
+    recover_interrupted_install(root)
+    check_root(root, overwrite)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    token = _new_token()
+    tmp = _recording_dir(root, token)
+    try:
+        yield tmp
+        _install(tmp, root, overwrite, token)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def temp_dirs_for(root: Path) -> list[Path]:
     """Temporary folders (unfinished recordings, set-aside old datasets) that recordings into ``root`` use."""
     return sorted([*_siblings(root, "recording").values(), *_siblings(root, "old").values()])

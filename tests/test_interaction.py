@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from lerobot_ximitator.core.conditions import AddFusion
@@ -98,14 +99,14 @@ def _readouts(batch: int, d: int, seed: int = 0):
 
     g = torch.Generator().manual_seed(seed)
     memory, weight = torch.randn(batch, d, generator=g), torch.randn(d, d, generator=g)
-    base = torch.randn(batch, d, generator=g)
+    base, learned = torch.randn(batch, d, generator=g), torch.randn(batch, d, generator=g)
     calls = []
 
     def decode(query):
         calls.append(query.shape)
         return torch.tanh(query @ weight + memory)
 
-    return Readouts(base=base, decode=decode), calls
+    return Readouts(base=base, decode=decode, query=learned), calls
 
 
 def test_readout_cond_uses_the_projected_past_as_the_decoder_query_and_the_base_readout_without_past():
@@ -130,6 +131,35 @@ def test_readout_cond_uses_the_projected_past_as_the_decoder_query_and_the_base_
     calls.clear()
     a, p = inter.conditions(context, past_actions, past_poses, torch.zeros(3, dtype=torch.bool))
     assert calls == [] and torch.equal(a, context.base) and torch.equal(p, context.base)
+
+
+def test_readout_query_options_add_to_or_rescale_to_the_learned_query():
+    def interaction(readout_query):
+        torch.manual_seed(0)
+        return PoseActionInteraction(
+            InteractionConfig(fusion="readout", n_cond_steps=4, projector_num_layers=2, readout_query=readout_query),
+            action_dim=4, pose_dim=9, feature_dim=32, horizon=16,
+        )  # fmt: skip
+
+    context, _ = _readouts(3, 32)
+    past_poses, has_past = torch.randn(3, 4, 9), torch.tensor([True, True, False])
+    seen = []
+    decode = context.decode
+    context.decode = lambda q: (seen.append(q), decode(q))[1]
+    replace, residual, rescaled = (interaction(m) for m in ("replace", "residual", "rescaled"))
+    phi = replace.cond.phi_a(past_poses)  # same seed: the three phi_a are the same network
+    out = residual.action_condition(context, past_poses, has_past)
+    assert torch.allclose(seen[-1], context.query + phi)
+    assert torch.equal(out[2], context.base[2])  # no past: the base readout, as with "replace"
+    rescaled.action_condition(context, past_poses, has_past)
+    assert torch.allclose(seen[-1].norm(dim=-1), context.query.norm(dim=-1))  # the learned query's norm
+    assert torch.allclose(torch.nn.functional.cosine_similarity(seen[-1], phi, dim=-1), torch.ones(3))  # phi's direction
+    replace.action_condition(context, past_poses, has_past)
+    assert torch.equal(seen[-1], phi)
+    with pytest.raises(ValueError, match="readout_query must be one of"):
+        InteractionConfig(fusion="readout", readout_query="sum").validate(16)
+    with pytest.raises(ValueError, match="applies to fusion 'readout'"):
+        InteractionConfig(fusion="add", readout_query="residual").validate(16)
 
 
 def test_readout_cond_gradients_reach_phi_only_through_rows_with_a_past():

@@ -295,10 +295,24 @@ class Readouts:
     base: (B, d) the base policy's own readout (its learned query over the encoder memory).
     decode: (B, d) queries -> (B, d) readouts of the base's transformer decoder over the SAME encoder
         memory (computed once per observation; the base supplies this function).
+    query: (B, d) the base's learned query itself (``readout_query`` "residual" / "rescaled" use it).
     """
 
     base: Tensor
     decode: Callable[[Tensor], Tensor]
+    query: Tensor | None = None
+
+
+def _rescaled(phi: Tensor, learned: Tensor) -> Tensor:
+    return phi * (learned.norm(dim=-1, keepdim=True) / phi.norm(dim=-1, keepdim=True).clamp_min(1e-6))
+
+
+READOUT_QUERIES: dict[str, Callable[[Tensor, Tensor], Tensor]] = {
+    "replace": lambda phi, learned: phi,
+    "residual": lambda phi, learned: learned + phi,
+    "rescaled": _rescaled,
+}
+"""``interaction.readout_query``: (phi(chunk) (B, d), the learned base query (B, d)) -> the decoder query."""
 
 
 class ReadoutCond(nn.Module):
@@ -312,12 +326,23 @@ class ReadoutCond(nn.Module):
         n_steps: N. action_dim, pose_dim: sizes of one step of each chunk.
         d_model: the base transformer's width (query and readout size).
         hidden_dim, num_layers: phi's MLP (the authors' X-RISE: one hidden layer of 256, ReLU).
+        query: how phi's output becomes the query (:data:`READOUT_QUERIES`; "replace" as the authors).
     """
 
     def __init__(
-        self, n_steps: int, action_dim: int, pose_dim: int, d_model: int, hidden_dim: int, num_layers: int
+        self,
+        n_steps: int,
+        action_dim: int,
+        pose_dim: int,
+        d_model: int,
+        hidden_dim: int,
+        num_layers: int,
+        query: str = "replace",
     ):
         super().__init__()
+        if query not in READOUT_QUERIES:
+            raise ValueError(f"readout query must be one of {list(READOUT_QUERIES)}, got {query!r}")
+        self.query = query
         self.phi_a = MLPProjector(
             n_steps, pose_dim, d_model, hidden_dim, num_layers, nn.ReLU
         )  # past poses ->
@@ -336,13 +361,16 @@ class ReadoutCond(nn.Module):
         """From an InteractionConfig; feature_dim is the base transformer's d_model."""
         n, hidden = config.n_cond_steps, config.projector_hidden_dim
         layers = config.projector_num_layers or cls.default_num_layers
-        return cls(n, action_dim, pose_dim, feature_dim, hidden, layers)
+        return cls(n, action_dim, pose_dim, feature_dim, hidden, layers, config.readout_query)
 
-    @staticmethod
-    def _readout(context: Readouts, query: Tensor, has_past: Tensor) -> Tensor:
+    def _readout(self, context: Readouts, phi: Tensor, has_past: Tensor) -> Tensor:
         if not bool(has_past.any()):
             return context.base
-        return torch.where(has_past.unsqueeze(-1), context.decode(query), context.base)
+        if self.query != "replace":
+            if context.query is None:
+                raise ValueError(f"readout_query={self.query!r} needs the base's learned query (Readouts.query)")
+            phi = READOUT_QUERIES[self.query](phi, context.query)
+        return torch.where(has_past.unsqueeze(-1), context.decode(phi), context.base)
 
     def action(self, context: Readouts, past_poses: Tensor, has_past: Tensor) -> Tensor:
         """past_poses (B, N, pose_dim), has_past (B,) -> the action head's condition (B, d)."""

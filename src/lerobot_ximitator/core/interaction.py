@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_ximitator.core.background import PendingChunk, PoseJob, pose_generator
-from lerobot_ximitator.core.conditions import CONDS, CascadeCond
+from lerobot_ximitator.core.conditions import CONDS, READOUT_QUERIES, CascadeCond
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead, PoseHeadConfig
 from lerobot_ximitator.core.history import ChunkHistory
 from lerobot_ximitator.core.modes import MODES, SampledPoses
@@ -37,8 +37,9 @@ class InteractionConfig:
         pose_head: size and noise schedule of the lightweight pose diffusion head.
         pose_loss_weight: lambda in L = L_action + lambda * L_pose.
         action_noise_std: std of the Gaussian noise added to the ground-truth past ACTION chunk in
-            training, in normalised action units (actions are min-max normalised to [-1, 1], so 0.05
-            is 2.5% of each dimension's range).
+            training, in the base policy's normalised action units: x_dp3 and x_rise normalise actions
+            min-max to [-1, 1] (0.05 is 2.5% of each dimension's range); x_act, like ACT, by mean and
+            std (0.05 is 0.05 standard deviations of each dimension).
         translation_noise_std: same for the pose translation, in normalised units (translations are
             min-max normalised to [-1, 1] per axis).
         rotation_noise_std: same for the 6-d rotation part, in units of rotation-matrix entries
@@ -49,6 +50,11 @@ class InteractionConfig:
             the readout query of the base's transformer decoder (X-RISE). None = the policy type's
             own (each type supports the values its base can take).
         projector_hidden_dim: hidden width of the "add" / "readout" phi MLP.
+        readout_query: "readout" only, how phi(chunk) makes the decoder's query: "replace" (the
+            authors' X-RISE: the query is phi(chunk)); "residual" (the base's learned query plus
+            phi(chunk), so rows with and without a past train one query); "rescaled" (phi(chunk)
+            scaled per row to the learned query's norm: at initialisation phi's output is about 7x
+            weaker than RISE's N(0, 1) query). See :data:`~.conditions.READOUT_QUERIES`.
         projector_num_layers: number of Linear layers of that MLP; None = the fusion's own (add: 3,
             as the paper's X-DP3; readout: 2, Linear-ReLU-Linear as the authors' X-RISE).
         condition_self_attention_layers: self-attention layers over the N condition tokens ("concat").
@@ -83,6 +89,7 @@ class InteractionConfig:
     rotation_noise_std: float = 0.1
     fusion: str | None = None
     projector_hidden_dim: int = 256
+    readout_query: str = "replace"
     projector_num_layers: int | None = None
     condition_self_attention_layers: int = 1
     condition_cross_attention_layers: int = 1
@@ -109,6 +116,13 @@ class InteractionConfig:
                 raise ValueError(f"interaction.{name} must be >= 0, got {getattr(self, name)}")
         if self.fusion is not None and self.fusion not in CONDS:
             raise ValueError(f"interaction.fusion must be one of {sorted(CONDS)}, got {self.fusion!r}")
+        if self.readout_query not in READOUT_QUERIES:
+            raise ValueError(
+                f"interaction.readout_query must be one of {list(READOUT_QUERIES)}, got {self.readout_query!r}"
+            )
+        if self.readout_query != "replace" and self.fusion != "readout":
+            raise ValueError(f"interaction.readout_query={self.readout_query!r} applies to fusion 'readout' "
+                             f"(x_rise) only, not {self.fusion!r}")  # fmt: skip
         if self.projector_num_layers is not None and self.projector_num_layers < 1:
             raise ValueError(
                 f"interaction.projector_num_layers must be >= 1 or None, got {self.projector_num_layers}"

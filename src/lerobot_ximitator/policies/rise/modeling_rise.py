@@ -161,8 +161,8 @@ class RISEPolicy(PointCloudDiffusionPolicy):
         def decode(query: Tensor) -> Tensor:
             return self.transformer.decode(memory, pos, padding_mask, query)
 
-        base = decode(self.readout_embed.weight.expand(points.shape[0], -1))
-        return Readouts(base=base, decode=decode)
+        query = self.readout_embed.weight.expand(points.shape[0], -1)
+        return Readouts(base=decode(query), decode=decode, query=query)
 
     def base_condition(self, f_vis: Readouts) -> Tensor:
         """RISE's action condition: the readout of its learned query (B, d)."""

@@ -35,30 +35,31 @@ esac
 COMMON=(--dataset.episode_time_s=600 --dataset.reset_time_s=0 --dataset.fps=80 --dataset.push_to_hub=false
   --dataset.single_task="open the door" --play_sounds=false)
 
-[ -d "$OUT" ] && { echo "$OUT exists: remove it or pass OUT=..." >&2; exit 2; }
+# Each stage is skipped when its output is there (a rerun resumes); the rollout always runs afresh.
 mkdir -p "$OUT"
 t0=$(date +%s)
-$BIN/lerobot-record --robot.type=x_metaworld_robot --robot.task="$TASK" --robot.seed=0 "${ROBOT_OBS[@]}" \
+[ -f "$OUT/rec/meta/info.json" ] || $BIN/lerobot-record --robot.type=x_metaworld_robot --robot.task="$TASK" --robot.seed=0 "${ROBOT_OBS[@]}" \
   --robot.log_dir="$OUT/record_log" --teleop.type=x_metaworld_expert --dataset.repo_id=local/rec \
   --dataset.root="$OUT/rec" --dataset.num_episodes="$EPISODES" --dataset.no_stamp=true "${COMMON[@]}" \
   > "$OUT/record.log" 2>&1
 t1=$(date +%s)
-$BIN/lerobot-ximitator-add-sim-poses --repo_id=local/rec --root="$OUT/rec" --log_dir="$OUT/record_log" \
+[ -f "$OUT/poses/meta/info.json" ] || $BIN/lerobot-ximitator-add-sim-poses --repo_id=local/rec --root="$OUT/rec" --log_dir="$OUT/record_log" \
   --output.repo_id=local/poses --output.root="$OUT/poses" > "$OUT/poses.log" 2>&1
 DATA=poses
 if [[ $POLICY == *dp3 ]]; then
-  $BIN/lerobot-ximitator-depth-to-cloud --repo_id=local/poses --root="$OUT/poses" --output.repo_id=local/cloud \
+  [ -f "$OUT/cloud/meta/info.json" ] || $BIN/lerobot-ximitator-depth-to-cloud --repo_id=local/poses --root="$OUT/poses" --output.repo_id=local/cloud \
     --output.root="$OUT/cloud" --progress=false > "$OUT/cloud.log" 2>&1
   DATA=cloud
 fi
 t2=$(date +%s)
-$BIN/lerobot-train --policy.type="$POLICY" --dataset.repo_id=local/$DATA --dataset.root="$OUT/$DATA" \
+[ -f "$OUT/train/checkpoints/last/pretrained_model/config.json" ] || $BIN/lerobot-train --policy.type="$POLICY" --dataset.repo_id=local/$DATA --dataset.root="$OUT/$DATA" \
   --policy.device=cpu --policy.push_to_hub=false --steps="$STEPS" --batch_size="$BATCH" --save_freq="$STEPS" \
   --wandb.enable=false --output_dir="$OUT/train" "${POLICY_ARGS[@]}" > "$OUT/train.log" 2>&1
 t3=$(date +%s)
+rm -rf "$OUT/rollout_log" "$OUT/rollout"
 $BIN/lerobot-rollout --robot.type=x_metaworld_robot --robot.task="$TASK" --robot.seed=1000 "${ROBOT_OBS[@]}" \
   --robot.log_dir="$OUT/rollout_log" --policy.path="$OUT/train/checkpoints/last/pretrained_model" \
-  --strategy.type=episodic --strategy.reset_to_initial_position=false --dataset.repo_id=local/rollout \
+  --strategy.type=episodic --strategy.reset_to_initial_position=false --dataset.repo_id=local/rollout_door \
   --dataset.root="$OUT/rollout" --dataset.num_episodes="$ROLLOUTS" --fps=80 --device=cpu "${COMMON[@]}" \
   > "$OUT/rollout.log" 2>&1
 t4=$(date +%s)

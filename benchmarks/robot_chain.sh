@@ -46,6 +46,7 @@ t1=$(date +%s)
 [ -f "$OUT/poses/meta/info.json" ] || $BIN/lerobot-ximitator-add-sim-poses --repo_id=local/rec --root="$OUT/rec" --log_dir="$OUT/record_log" \
   --output.repo_id=local/poses --output.root="$OUT/poses" > "$OUT/poses.log" 2>&1
 DATA=poses
+[ "$POLICY" = act ] && DATA=rec  # LeRobot's ACT reads no poses (and would ask the robot for them)
 if [[ $POLICY == *dp3 ]]; then
   [ -f "$OUT/cloud/meta/info.json" ] || $BIN/lerobot-ximitator-depth-to-cloud --repo_id=local/poses --root="$OUT/poses" --output.repo_id=local/cloud \
     --output.root="$OUT/cloud" --progress=false > "$OUT/cloud.log" 2>&1

@@ -94,7 +94,7 @@ p.update(name="gpu_slice_dry", tasks=p["tasks"][:1], device="cpu", demos=1, step
 json.dump(p, open(sys.argv[1], "w"), indent=2)
 PY
       export MUJOCO_GL=${MUJOCO_GL:-egl} HF_HUB_OFFLINE=1
-      REPRODUCE=(.venv/bin/lerobot-ximitator-reproduce --protocol="$OUT/dry_protocol.json" --jobs=1 --output_dir="$OUT")
+      REPRODUCE=(.venv/bin/lerobot-ximitator-reproduce --protocol="$OUT/dry_protocol.json" --jobs=2 --output_dir="$OUT")
       "${REPRODUCE[@]}" --record_only=true  # here, as prepare does
       export PYTHONPATH=$PWD/scripts/gpu_stubs  # then train and evaluate with the PyAV stand-in, as there
     else

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -110,27 +112,68 @@ def _run(args: list[str]) -> None:
     assert proc.returncode == 0, proc.stderr[-4000:]
 
 
+def _continued(ema3: dict, raw4: dict, step3: int) -> dict:
+    """The EMA one step after ``ema3`` (at EMA step ``step3``), given the raw weights ``raw4``, by diffusers'
+    EMAModel with DP3's schedule: what a resume that restored the EMA exactly must give."""
+    from diffusers.training_utils import EMAModel
+
+    names = sorted(ema3)
+    params = [torch.nn.Parameter(raw4[n].clone()) for n in names]
+    ema = EMAModel(params, decay=0.9999, use_ema_warmup=True, inv_gamma=1.0, power=0.75)
+    ema.shadow_params = [ema3[n].clone() for n in names]
+    ema.optimization_step = step3
+    ema.step(params)
+    return dict(zip(names, ema.shadow_params, strict=True))
+
+
 @pytest.mark.slow
 def test_lerobot_train_resume_continues_the_ema_exactly(tmp_path):
+    """3 steps, then ``--resume`` to 6 at a learning rate that moves the weights (lr 1e-3, constant):
+    the first resumed step's EMA is exactly the saved EMA advanced by one step with the resumed raw
+    weights, and the EMA step count runs on; a resume whose EMA state file is gone fails that check.
+
+    Not compared: the weights against an uninterrupted 6-step run. LeRobot 0.6.1 restores the torch RNG
+    and then creates the DataLoader iterator, which draws its base seed from that RNG, so the diffusion
+    noise after a resume is not the uninterrupted run's (seen: bit-identical states at step 3, the
+    torch RNG state and weights differ from step 4 on, by about one step's update)."""
     from test_train_e2e import tiny_train_args
     from tiny_dataset import make_tiny_dataset
 
     root = tmp_path / "ds"
     make_tiny_dataset(root, num_episodes=2, episode_length=20)
-    extra = ["--policy.interaction.n_cond_steps=4", "--save_freq=3", "--seed=7"]
-    straight, split = tmp_path / "straight", tmp_path / "split"
-    _run(tiny_train_args(root, straight, "x_dp3", steps=6)[1:] + extra)
+    extra = ["--policy.interaction.n_cond_steps=4", "--save_freq=3", "--seed=7", "--policy.optimizer_lr=1e-3",
+             "--policy.scheduler_warmup_steps=0", "--policy.scheduler_name=constant"]  # fmt: skip
+    split = tmp_path / "split"
     _run(tiny_train_args(root, split, "x_dp3", steps=3)[1:] + extra)
-    ckpt3 = split / "checkpoints" / "000003" / "pretrained_model"
-    assert (ckpt3.parent / "training_state" / EMA_STATE_FILE).is_file()
-    _run(["--resume=true", f"--config_path={ckpt3 / 'train_config.json'}", "--steps=6"])
+    ckpt3 = split / "checkpoints" / "000003"
+    assert (ckpt3 / "training_state" / EMA_STATE_FILE).is_file()
+    bare = tmp_path / "bare"  # the same checkpoint without our EMA state (a negative control)
+    shutil.copytree(ckpt3, bare / "checkpoints" / "000003")
+    (bare / "checkpoints" / "000003" / "training_state" / EMA_STATE_FILE).unlink()
+    bare_config = bare / "checkpoints" / "000003" / "pretrained_model" / "train_config.json"
+    bare_config.write_text(json.dumps({**json.loads(bare_config.read_text()), "output_dir": str(bare)}))
+    _run(["--resume=true", f"--config_path={ckpt3 / 'pretrained_model' / 'train_config.json'}", "--steps=6",
+          "--save_freq=1"])  # fmt: skip
+    _run(["--resume=true", f"--config_path={bare_config}", "--steps=4", "--save_freq=1"])
 
-    a = straight / "checkpoints" / "000006"
-    b = split / "checkpoints" / "000006"
-    wa, wb = load_file(str(a / "pretrained_model" / "model.safetensors")), load_file(str(b / "pretrained_model" / "model.safetensors"))
-    sa, sb = load_file(str(a / "training_state" / EMA_STATE_FILE)), load_file(str(b / "training_state" / EMA_STATE_FILE))
-    assert int(sa["ema_step"]) == int(sb["ema_step"]) == 6
-    for key in wa:
-        assert torch.allclose(wa[key], wb[key], atol=1e-5), f"EMA weight {key} differs after resume"
-    for key in (k for k in sa if k.startswith("raw.")):
-        assert torch.allclose(sa[key], sb[key], atol=1e-5), f"raw weight {key} differs after resume"
+    def state(run: Path, step: str) -> tuple[dict, dict, int]:
+        s = load_file(str(run / "checkpoints" / step / "training_state" / EMA_STATE_FILE))
+        raw = {k[4:]: v for k, v in s.items() if k.startswith("raw.")}
+        return raw, {k[4:]: v for k, v in s.items() if k.startswith("ema.")}, int(s["ema_step"])
+
+    raw3, ema3, step3 = state(split, "000003")
+    raw4, ema4, step4 = state(split, "000004")
+    assert (step3, step4, state(split, "000006")[2]) == (3, 4, 6)
+    moved = max((raw4[k] - raw3[k]).abs().max().item() for k in raw3)
+    assert moved > 1e-4, f"the resumed step moved no raw weight by more than {moved}: the test could not fail"
+    expected = _continued(ema3, raw4, step3)
+    for key in ema4:
+        assert torch.allclose(ema4[key], expected[key], rtol=0, atol=1e-7), f"EMA {key} did not continue exactly"
+    # the EMA in model.safetensors is that EMA
+    saved = load_file(str(split / "checkpoints" / "000004" / "pretrained_model" / "model.safetensors"))
+    assert set(saved) == set(ema4) and all(torch.equal(saved[k], ema4[k]) for k in ema4)
+
+    raw_b, ema_b, step_b = state(bare, "000004")  # a fresh EMA: the check above must fail on it
+    assert step_b == 1
+    expected_b = _continued(ema3, raw_b, step3)
+    assert max((ema_b[k] - expected_b[k]).abs().max().item() for k in ema_b) > 1e-4

@@ -3,8 +3,10 @@
 # x_dp3 against dp3 at the paper's recipe (configs/protocols/gpu_slice.json: 10 demos, 3000 steps at
 # batch 128, the dp3 observation preset, 100 evaluation episodes on the same env seeds) on two tasks,
 # one training seed, the four cells at once on the one GPU (16 CPU cores for the envs and the loaders).
-# Why this slice: it is the paper's headline comparison (Table 1, X-DP3 vs DP3) at the paper's budget
-# on tasks that are neither solved nor hopeless; 3 seeds or the 4 other variants do not fit.
+# Why this slice: the paper's headline comparison (Table 1, X-DP3 vs DP3) at the paper's budget, on
+# stick-pull-v3 (where the paper reports X-DP3's largest MetaWorld gain) and pick-out-of-hole-v3 (the
+# task that calibrate_metaworld found mid-range for dp3: 56% at the CPU budget); 3 seeds, 300 episodes
+# or the 4 other variants do not fit.
 # The demos are recorded here (CPU work, and LeRobot's dataset writer needs PyAV, which is not carried).
 # Estimate, not yet measured on a GPU: about 1 min install, 4-5 min training, 3 min evaluation.
 #

@@ -126,7 +126,7 @@ def child(checkpoint: str, episodes: int, episode_length: int, robot_args: list[
         sys.argv = ["lerobot-rollout", "--robot.type=x_metaworld_robot", "--robot.task=door-open-v3",
                     "--robot.seed=1000", f"--robot.episode_length={episode_length}", *robot_args,
                     f"--robot.log_dir={tmp}/log", f"--policy.path={checkpoint}", "--strategy.type=episodic",
-                    "--strategy.reset_to_initial_position=false", "--dataset.repo_id=local/bench_rollout",
+                    "--strategy.reset_to_initial_position=false", "--dataset.repo_id=local/rollout_bench",
                     f"--dataset.root={tmp}/data", f"--dataset.num_episodes={episodes}",
                     "--dataset.episode_time_s=600", "--dataset.reset_time_s=0", "--dataset.fps=80", "--fps=1000",
                     "--dataset.push_to_hub=false", "--dataset.single_task=open the door", "--play_sounds=false",
@@ -138,7 +138,7 @@ def child(checkpoint: str, episodes: int, episode_length: int, robot_args: list[
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", action="append", required=True, help="NAME=PATH (repeatable)")
+    p.add_argument("--checkpoint", action="append", default=[], help="NAME=PATH (repeatable)")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--episode_length", type=int, default=120, help="ticks per episode (the robot's step cap)")
     p.add_argument("--out", type=Path)
@@ -148,16 +148,21 @@ def main() -> None:
         checkpoint, episodes, length, result = args._child
         child(checkpoint, int(episodes), int(length), robot_args, result)
         return
+    if not args.checkpoint:
+        p.error("give at least one --checkpoint NAME=PATH")
 
     rows = {}
     for spec in args.checkpoint:
         name, path = spec.split("=", 1)
         cfg = json.loads((Path(path) / "config.json").read_text())
-        # the robot gives what the checkpoint reads: an RGB-D camera for the point-cloud policies, RGB for ACT
+        # the robot gives what the checkpoint reads: the point-cloud policies read the depth image in
+        # their preprocessor (the robot's default RGB-D camera, as recorded), ACT its RGB image
         camera = [k for k in cfg["input_features"] if k.startswith("observation.images.")]
-        extra = [] if any(k.endswith("_depth") for k in camera) else ["--robot.obs.depth=false"]
-        shape = cfg["input_features"][camera[0]]["shape"]
-        extra += [f"--robot.obs.image_height={shape[1]}", f"--robot.obs.image_width={shape[2]}"]
+        extra = []
+        if camera:
+            shape = cfg["input_features"][camera[0]]["shape"]
+            extra = ["--robot.obs.depth=false", f"--robot.obs.image_height={shape[1]}",
+                     f"--robot.obs.image_width={shape[2]}"]  # fmt: skip
         with tempfile.NamedTemporaryFile(suffix=".json") as f:
             subprocess.run([sys.executable, __file__, "--_child", path, str(args.episodes), str(args.episode_length),
                             f.name, *extra], check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})  # fmt: skip

@@ -247,3 +247,32 @@ def test_cuda_training_step_and_actions_agree_with_the_cpu(kind):
     gpu.eval().reset()
     action = gpu.select_action({k: v.cuda() for k, v in env_obs(2).items()})
     assert action.is_cuda and action.shape == (2, DA)
+
+
+def test_without_a_past_x_rises_training_pass_is_rises():
+    """Same weights, same seeds, train mode (dropout on): with no past for any row, x_rise's action
+    condition is RISE's readout and its action loss is RISE's on the same target chunk."""
+    torch.manual_seed(0)
+    x_rise, rise = make_rise("x_rise").train(), make_rise("rise").train()
+    missing, _ = rise.load_state_dict(x_rise.state_dict(), strict=False)
+    assert not missing
+    batch = rise_batch(x_rise)
+    batch["action_is_pad"][:, 0] = batch["observation.object_pose_is_pad"][:, 0] = True  # t-N before the start
+    chunks = x_rise.split_training_batch(batch, x_rise.config.do_mask_loss_for_padding)
+    assert not chunks.action_has_past.any()
+    torch.manual_seed(1)
+    f_vis = x_rise.encode(batch)
+    cond, _ = x_rise.interaction.training_conditions(f_vis, chunks.past_actions, chunks.past_poses,
+                                                     chunks.action_has_past, pose_has_past=chunks.pose_has_past)  # fmt: skip
+    torch.manual_seed(2)
+    ours = x_rise.action_head.loss(chunks.target_actions, cond, chunks.valid_actions)
+    torch.manual_seed(1)
+    base = rise.base_condition(rise.encode(batch))
+    torch.manual_seed(2)
+    theirs = rise.action_head.loss(chunks.target_actions, base, chunks.valid_actions)
+    assert torch.equal(cond, base) and torch.equal(ours, theirs)
+    # and a past changes the condition (the test could fail)
+    with_past = x_rise.interaction.training_conditions(f_vis, chunks.past_actions, chunks.past_poses,
+                                                       torch.ones_like(chunks.action_has_past),
+                                                       pose_has_past=chunks.pose_has_past)[0]  # fmt: skip
+    assert not torch.allclose(with_past, base)

@@ -27,9 +27,7 @@ case "$POLICY" in
   x_act|act)
     ROBOT_OBS=(--robot.obs.depth=false --robot.obs.image_height="$IMAGE" --robot.obs.image_width="$IMAGE")
     STEPS=${STEPS:-800}; BATCH=${BATCH:-16}
-    POLICY_ARGS=(--policy.pretrained_backbone_weights=null --policy.dim_model=256 --policy.dim_feedforward=1024
-      --policy.n_encoder_layers=2 --policy.n_vae_encoder_layers=2 --policy.chunk_size=48 --policy.n_action_steps=8
-      --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4) ;;
+    source scripts/act_cpu_args.sh; POLICY_ARGS=("${ACT_ARGS[@]}") ;;
   *) echo "POLICY must be x_dp3, dp3, x_act or act, got $POLICY" >&2; exit 2 ;;
 esac
 COMMON=(--dataset.episode_time_s=600 --dataset.reset_time_s=0 --dataset.fps=80 --dataset.push_to_hub=false

@@ -28,9 +28,7 @@ DEPTH=${DEPTH:-0}
 OUT=${OUT:-outputs/main_job/${TASK}_${POLICY}}
 CAMERAS=${CAMERAS:-[corner2,gripperPOV]}
 IMAGE=${IMAGE:-64}
-ACT_ARGS=(--policy.pretrained_backbone_weights=null --policy.dim_model=256 --policy.dim_feedforward=1024
-  --policy.n_encoder_layers=2 --policy.n_vae_encoder_layers=2 --policy.chunk_size=48 --policy.n_action_steps=8
-  --policy.optimizer_lr=1e-4 --policy.optimizer_lr_backbone=1e-4)
+source scripts/act_cpu_args.sh  # ACT_ARGS
 
 case "$POLICY" in
   x_dp3|dp3)

@@ -67,7 +67,7 @@ def test_features_are_a_realsense_robots(tmp_path):
 
 def test_the_experts_moves_reach_metaworld_as_its_own_delta_actions(tmp_path):
     """Expert target -> robot -> MetaWorld delta: the delta is the expert's action (to float rounding),
-    and the robot returns the target it sent."""
+    and the robot returns the target it sent, which is where MetaWorld moved the mocap."""
     from lerobot.teleoperators.utils import make_teleoperator_from_config
 
     robot = make_robot(tmp_path)
@@ -86,6 +86,9 @@ def test_the_experts_moves_reach_metaworld_as_its_own_delta_actions(tmp_path):
             sent = robot.send_action(action)
             np.testing.assert_allclose(sent_deltas[-1], want, atol=1e-6)
             assert sent == pytest.approx(action, abs=1e-9)
+            # and that target is where MetaWorld put the end effector's mocap (its own action scale)
+            np.testing.assert_allclose(robot.mocap_pos(), [sent[k] for k in ("ee.x.pos", "ee.y.pos", "ee.z.pos")],
+                                       atol=1e-6)  # fmt: skip
         assert robot.expert_attached
     finally:
         robot.disconnect()

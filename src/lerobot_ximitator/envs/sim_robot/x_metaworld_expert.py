@@ -15,7 +15,7 @@ import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_ximitator.envs.sim_robot.config_x_metaworld_expert import XMetaWorldExpertConfig
-from lerobot_ximitator.envs.sim_robot.x_metaworld_robot import ACTION_NAMES, ACTION_SCALE, CONNECTED
+from lerobot_ximitator.envs.sim_robot.x_metaworld_robot import ACTION_NAMES, CONNECTED
 
 
 class XMetaWorldExpert(Teleoperator):
@@ -78,7 +78,7 @@ class XMetaWorldExpert(Teleoperator):
         if task not in self._policies:
             self._policies[task] = env_family("metaworld").make_expert(task)
         move = np.clip(np.asarray(self._policies[task].get_action(robot.env.raw_obs), np.float64), -1.0, 1.0)
-        target = robot.mocap_pos() + move[:3] * ACTION_SCALE
+        target = robot.mocap_pos() + move[:3] * robot.action_scale
         return dict(zip(ACTION_NAMES, [*target.tolist(), float(move[3])], strict=True))
 
     def send_feedback(self, feedback: dict[str, Any]) -> None:

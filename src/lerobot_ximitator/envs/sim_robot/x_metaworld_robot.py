@@ -39,8 +39,6 @@ from lerobot_ximitator.envs.sim_robot.config_x_metaworld_robot import XMetaWorld
 
 ACTION_NAMES = ("ee.x.pos", "ee.y.pos", "ee.z.pos", "gripper.pos")
 """The robot's action: absolute mocap targets (m) and the gripper effort."""
-ACTION_SCALE = 0.01
-"""MetaWorld's ``action_scale``: a delta action of 1 moves the mocap target by 1 cm."""
 EPISODE_HOOK_MODULES = ("lerobot.scripts.lerobot_record", "lerobot.rollout.strategies.episodic")
 """Where LeRobot's CLIs create their keyboard-event dict (``init_keyboard_listener``)."""
 
@@ -198,6 +196,11 @@ class XMetaWorldRobot(Robot):
         """The end effector's commanded (mocap) position (3,), what an action's ``ee.*.pos`` targets."""
         return np.asarray(self.env.mw_env.data.mocap_pos[0], np.float64).copy()
 
+    @property
+    def action_scale(self) -> float:
+        """MetaWorld's ``action_scale`` (m per unit of delta action; 0.01 in v3), read from the running env."""
+        return float(self.env.mw_env.action_scale)
+
     def send_action(self, action: dict[str, Any]) -> dict[str, Any]:
         from lerobot.utils.errors import DeviceNotConnectedError
 
@@ -210,13 +213,13 @@ class XMetaWorldRobot(Robot):
         if not np.isfinite(target).all() or not np.isfinite(float(action["gripper.pos"])):
             raise ValueError(f"{self.name}: non-finite action {action}")
         current = self.mocap_pos()
-        delta = np.clip((target - current) / ACTION_SCALE, -1.0, 1.0)
+        delta = np.clip((target - current) / self.action_scale, -1.0, 1.0)
         grip = float(np.clip(float(action["gripper.pos"]), -1.0, 1.0))
         self._obs, _, _, _, info = self.env.step(np.array([*delta, grip], dtype=np.float32))
         self._steps += 1
         if info["is_success"] and self._success_at is None:
             self._success_at = self._steps
-        sent = dict(zip(ACTION_NAMES, [*(current + delta * ACTION_SCALE).tolist(), grip], strict=True))
+        sent = dict(zip(ACTION_NAMES, [*(current + delta * self.action_scale).tolist(), grip], strict=True))
         done_after_success = (
             self._success_at is not None and self._steps - self._success_at >= self.config.steps_after_success
         )

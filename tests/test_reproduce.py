@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from test_eval_e2e import BIN
 
-from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, VariantSpec, parse_config
+from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, Runner, VariantSpec, parse_config
 from lerobot_ximitator.cli.reproduce_report import markdown_table
 
 
@@ -60,6 +60,14 @@ def test_the_table_is_mean_and_std_over_seeds_with_the_papers_number():
     y_row = next(line for line in table.splitlines() if line.startswith("| y |"))
     assert y_row == "| y | 20.0 +- 0.0 (n=1) | - | 20.0 +- 0.0 (n=1) | - |"
     assert "5 of 8 cells done" in table
+
+
+def test_cells_run_seed_major_so_a_partial_run_leaves_paired_seeds(tmp_path):
+    cfg = ReproduceConfig(tasks=["door-open-v3"], seeds=[0, 1],
+                          variants=[VariantSpec("a", "x_dp3"), VariantSpec("b", "dp3")],
+                          output_dir=str(tmp_path))  # fmt: skip
+    order = [(c.seed, c.variant.name) for c in Runner(cfg).cells]
+    assert order == [(0, "a"), (0, "b"), (1, "a"), (1, "b")]
 
 
 def test_unknown_env_or_task_is_a_clear_error():

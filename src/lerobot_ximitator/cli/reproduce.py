@@ -237,7 +237,9 @@ class Runner:
     def __init__(self, cfg: ReproduceConfig):
         self.cfg = cfg
         self.out = Path(cfg.output_dir)
-        self.cells = [Cell(t, v, s) for t in cfg.tasks for v in cfg.variants for s in cfg.seeds]
+        # Seed-major: every variant of seed 0 runs before any of seed 1, so a run stopped part-way
+        # leaves paired seeds (the comparison is over per-seed differences), not one variant's seeds.
+        self.cells = [Cell(t, v, s) for t in cfg.tasks for s in cfg.seeds for v in cfg.variants]
         self.lock = threading.Lock()
         self.finished = 0
         self.env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1"),

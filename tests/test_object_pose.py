@@ -26,7 +26,9 @@ def test_add_object_pose_to_an_existing_dataset_then_x_dp3_can_train_on_it(tmp_p
 
     feats = dataset_to_policy_features(new.meta.features)
     out = {"action": feats.pop("action")}
-    XDP3Policy(XDP3Config(input_features=feats, output_features=out, action_head=small_head(), device="cpu"))
+    config = XDP3Config(input_features=feats, output_features=out, action_head=small_head(), device="cpu")
+    XDP3Policy(config, dataset_meta=new.meta)  # as lerobot-train builds it: the cloud's (P, C) from the metadata
+    assert config.input_features["observation.point_cloud"].shape == (64, 3)
 
 
 @pytest.mark.parametrize(

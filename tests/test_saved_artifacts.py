@@ -67,7 +67,7 @@ def test_saved_recording_keeps_its_observation_settings():
 
     from lerobot_ximitator.observation.settings import read_dataset_observation_settings, settings_differences
 
-    settings = read_dataset_observation_settings(DATASET)
+    settings = read_dataset_observation_settings(None, DATASET)
     assert settings is not None and settings["num_points"] == 64 and settings["cameras"] == ["corner2"]
     for name in CHECKPOINTS:
         config = json.loads((ARTIFACTS / "checkpoints" / name / "config.json").read_text())

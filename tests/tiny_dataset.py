@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_ximitator.features import point_cloud_feature
 from lerobot_ximitator.pose import pose9d_from_matrix_np, pose_feature_names
 
 FPS = 10
@@ -20,9 +21,20 @@ STATE_DIM = 4
 ACTION_DIM = 4
 
 
-def tiny_features(num_points: int = NUM_POINTS, n_objects: int = 1) -> dict:
+LAYOUTS = ("flat", "legacy")
+"""How the cloud is stored: ``flat`` (P*3,), what this package writes; ``legacy`` (P, 3), recordings
+made before the flat layout (which must still train)."""
+
+
+def tiny_features(num_points: int = NUM_POINTS, n_objects: int = 1, layout: str = "flat") -> dict:
+    assert layout in LAYOUTS, layout
+    cloud = (
+        point_cloud_feature(num_points, 3)
+        if layout == "flat"
+        else {"dtype": "float32", "shape": (num_points, 3), "names": ["points", "xyz"]}
+    )
     return {
-        "observation.point_cloud": {"dtype": "float32", "shape": (num_points, 3), "names": ["points", "xyz"]},
+        "observation.point_cloud": cloud,
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": ["x", "y", "z", "gripper"]},
         "observation.object_pose": {
             "dtype": "float32",
@@ -46,10 +58,12 @@ def make_tiny_dataset(
     seed: int = 0,
     with_pose: bool = True,
     n_objects: int = 1,
+    layout: str = "flat",
 ) -> LeRobotDataset:
     """Write and finalize a tiny dataset at ``root`` (which must not exist) and return it."""
     rng = np.random.default_rng(seed)
-    features = tiny_features(num_points, n_objects)
+    features = tiny_features(num_points, n_objects, layout)
+    shape = tuple(features["observation.point_cloud"]["shape"])
     if not with_pose:
         features.pop("observation.object_pose")
     ds = LeRobotDataset.create(repo_id="local/tiny", fps=FPS, features=features, root=root, use_videos=False)
@@ -66,7 +80,7 @@ def make_tiny_dataset(
             step = np.clip(obj + [0, 0, 0.05] - robot, -0.02, 0.02)
             poses = [pose9d_from_matrix_np(rot, obj + [0.05 * k, 0, 0]) for k in range(n_objects)]
             frame = {
-                "observation.point_cloud": np.concatenate([table, blob]).astype(np.float32),
+                "observation.point_cloud": np.concatenate([table, blob]).astype(np.float32).reshape(shape),
                 "observation.state": np.concatenate([robot, [float(t > episode_length // 2)]]).astype(np.float32),
                 "action": np.concatenate([step, [float(t > episode_length // 2)]]).astype(np.float32),
                 "task": "follow the object",
@@ -86,7 +100,7 @@ MIXED_IMAGE_SHAPE = (8, 8, 3)
 def make_mixed_dataset(root: Path, num_episodes: int = 3, episode_length: int = 8, seed: int = 0) -> LeRobotDataset:
     """Write and finalize a tiny dataset with the X- features plus columns of other types, and return it.
 
-    Besides the float32 point cloud (64, 3), state (4,), object pose (9,) and action (4,) of
+    Besides the float32 point cloud (64 * 3,), state (4,), object pose (9,) and action (4,) of
     :func:`make_tiny_dataset` it has ``observation.image`` (an image, (8, 8, 3) uint8, stored in the
     parquet files, no video), ``observation.extra_f64`` (float64, (3,)) and ``observation.counter``
     (int64, (1,), values above 2**32 so that a 4-byte read would be wrong).
@@ -106,7 +120,7 @@ def make_mixed_dataset(root: Path, num_episodes: int = 3, episode_length: int = 
             pose = pose9d_from_matrix_np(_rot_z(0.1 * t), rng.uniform(-0.2, 0.2, 3))
             ds.add_frame(
                 {
-                    "observation.point_cloud": rng.normal(0, 0.1, (NUM_POINTS, 3)).astype(np.float32),
+                    "observation.point_cloud": rng.normal(0, 0.1, NUM_POINTS * 3).astype(np.float32),
                     "observation.state": rng.normal(0, 0.1, STATE_DIM).astype(np.float32),
                     "observation.object_pose": pose.astype(np.float32),
                     "action": rng.uniform(-0.02, 0.02, ACTION_DIM).astype(np.float32),

@@ -28,7 +28,7 @@ from huggingface_hub import ModelCard, ModelCardData, constants
 
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.observation.config import ObservationConfig
-from lerobot_ximitator.observation.settings import read_dataset_sidecar
+from lerobot_ximitator.observation.settings import dataset_info
 
 PAPER_TITLE = "X-Imitator: Spatial-Aware Imitation Learning via Bidirectional Action-Pose Interaction"
 PAPER_AUTHORS = "Kai Xiong, Hongjie Fang, Lixin Yang, Cewu Lu"
@@ -170,7 +170,7 @@ def build_model_card(
 
     policy_type = config.type
     base = base_policy_type(policy_type)
-    sidecar = read_dataset_sidecar(getattr(dataset_meta, "root", None))
+    sidecar = dataset_info(getattr(dataset_meta, "features", None), getattr(dataset_meta, "root", None))
     card_data = ModelCardData(
         license=license or "apache-2.0",
         library_name="lerobot",
@@ -212,7 +212,7 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
     and ``observation.object_pose`` hold, which objects the poses track, and the commands that train
     on the dataset and evaluate in the env it came from.
     """
-    sidecar = read_dataset_sidecar(dataset_root) or {}
+    sidecar = dataset_info(None, dataset_root)
     tasks = sidecar.get("tasks") or []
     targets = sidecar.get("targets") or {}
     target_text = "; ".join(

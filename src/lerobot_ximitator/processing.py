@@ -6,8 +6,9 @@ MIN_MAX everywhere, ACT MEAN_STD), with these adaptations (DP3's modes shown):
 * ``observation.point_cloud``: one min/max per channel (x, y, z[, r, g, b]) over all points, so
   the cloud is scaled as a whole and keeps its geometry up to a per-axis scale. Per-point-index
   stats, shape (P, C), would mean nothing after farthest point sampling (the order of points is
-  arbitrary); LeRobot 0.6.1 already pools them to (C,), and stats of shape (P, C) (other LeRobot
-  versions, hand-made stats) are pooled here.
+  arbitrary). A dataset stores clouds flat, (P*C,) per frame, so LeRobot's stats are per entry; they
+  are pooled here (as are (P, C) stats of older recordings), and the flat clouds of a training batch
+  are restored to (..., P, C) before they are normalised.
 * ``observation.object_pose``: always MIN_MAX, whatever the policy's mapping says (the pose head
   samples in [-1, 1] and the rotation part must stay rotation-matrix columns): translations are
   min-max scaled per axis (with a range of at least
@@ -53,8 +54,28 @@ MIN_TRANSLATION_RANGE = 0.02
 """Smallest per-axis translation range (metres) used to normalise object poses."""
 
 
-def reduce_point_cloud_stats(stats: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Per-point (P, C) stats -> per-channel (C,) stats. (C,) stats are returned unchanged."""
+def unflatten_point_cloud(points: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A dataset's flat clouds (..., P*C) -> (..., P, C); clouds already (..., P, C) are returned as they are."""
+    num_points, channels = shape
+    if tuple(points.shape[-2:]) == (num_points, channels) or points.shape[-1] != num_points * channels:
+        return points
+    return points.reshape(*points.shape[:-1], num_points, channels)
+
+
+def reduce_point_cloud_stats(
+    stats: dict[str, torch.Tensor], shape: tuple[int, int] | None = None
+) -> dict[str, torch.Tensor]:
+    """Per-point stats -> per-channel (C,) stats. (C,) stats are returned unchanged.
+
+    Per-point stats are (P, C), or (P*C,) for a dataset that stores its clouds flat (``shape``: the
+    cloud's (P, C), needed to tell those from (C,) stats).
+    """
+    stats = dict(stats)
+    flat = shape is not None and "min" in stats and stats["min"].ndim == 1
+    if flat and stats["min"].numel() == shape[0] * shape[1] != shape[1]:
+        for key in ("min", "max", "mean", "std"):
+            if key in stats:
+                stats[key] = stats[key].reshape(shape)
     out = dict(stats)
     if "min" in stats and stats["min"].ndim == 2:
         out["min"] = stats["min"].amin(dim=0)
@@ -102,7 +123,9 @@ def _as_float_tensors(stats: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def adapt_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+def adapt_stats(
+    stats: dict[str, dict[str, Any]] | None, point_cloud_shape: tuple[int, int] | None = None
+) -> dict[str, dict[str, Any]]:
     """Raw dataset stats -> the stats X-Imitator normalises with (idempotent).
 
     ``observation.point_cloud`` is pooled over points (:func:`reduce_point_cloud_stats`) and
@@ -111,7 +134,7 @@ def adapt_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, 
     """
     out = dict(stats or {})
     if POINT_CLOUD in out:
-        out[POINT_CLOUD] = reduce_point_cloud_stats(_as_float_tensors(out[POINT_CLOUD]))
+        out[POINT_CLOUD] = reduce_point_cloud_stats(_as_float_tensors(out[POINT_CLOUD]), point_cloud_shape)
     if OBJECT_POSE in out:
         out[OBJECT_POSE] = adapt_pose_stats(_as_float_tensors(out[OBJECT_POSE]))
     return out
@@ -152,12 +175,21 @@ class PointCloudPoseNormalizerStep(NormalizerProcessorStep):
     def __post_init__(self):
         self.target_features = _features_from_json(self.target_features)
         self.features = {**_features_from_json(self.features), **self.target_features}
-        self.stats = adapt_stats(self.stats)
+        self.stats = adapt_stats(self.stats, self._point_cloud_shape())
         super().__post_init__()
+
+    def _point_cloud_shape(self) -> tuple[int, int] | None:
+        """The policy's (P, C) cloud, or None without one."""
+        feature = self.features.get(POINT_CLOUD)
+        return tuple(feature.shape) if feature is not None and len(feature.shape) == 2 else None
 
     def _apply_transform(
         self, tensor: torch.Tensor, key: str, feature_type: FeatureType, *, inverse: bool = False
     ) -> torch.Tensor:
+        if key == POINT_CLOUD and (shape := self._point_cloud_shape()) is not None:
+            # A dataset stores clouds flat (lerobot_ximitator.features.point_cloud_feature); the
+            # policy, like the env, sees (P, C). Restored here, where the per-channel stats apply.
+            tensor = unflatten_point_cloud(tensor, shape)
         if key != OBJECT_POSE:
             return super()._apply_transform(tensor, key, feature_type, inverse=inverse)
         # LeRobot picks the mode by feature type; the pose is MIN_MAX for every policy (module docstring).
@@ -172,7 +204,7 @@ class PointCloudPoseNormalizerStep(NormalizerProcessorStep):
         super().load_state_dict(state)
         # Checkpoints written by this step hold adapted stats already (adaptation is idempotent);
         # stats from anywhere else are adapted here, and kept adapted for later `to()` calls.
-        self.stats = adapt_stats(self.stats)
+        self.stats = adapt_stats(self.stats, self._point_cloud_shape())
         self._tensor_stats = to_tensor(self.stats, device=self.device, dtype=self.dtype)
         self._reshape_visual_stats()
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
+from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD, point_cloud_shape
 from lerobot_ximitator.pose import pose9d_to_matrix_np
 
 AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -95,7 +95,8 @@ def load_episode(cfg: EpisodeVizConfig) -> EpisodeData:
     def column(key: str) -> np.ndarray | None:
         return np.stack(rows[key])[keep].astype(np.float32) if key in features else None
 
-    clouds = column(POINT_CLOUD)[..., :3]
+    clouds = column(POINT_CLOUD)
+    clouds = clouds.reshape(len(clouds), *point_cloud_shape(features[POINT_CLOUD]))[..., :3]  # stored flat
     state = column("observation.state")
     names = (features.get("observation.state") or {}).get("names") or []
     is_position = len(names) >= 3 and [str(n)[-2:] for n in names[:3]] == [".x", ".y", ".z"]

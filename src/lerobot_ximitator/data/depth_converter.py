@@ -29,14 +29,21 @@ from typing import Any
 import numpy as np
 
 from lerobot_ximitator.data.writer import DatasetWriter, RecordDatasetConfig, resolve_root
-from lerobot_ximitator.features import CALIBRATION_FILE, POINT_CLOUD
+from lerobot_ximitator.features import (
+    CALIBRATION_FILE,
+    DATASET_INFO_FEATURE,
+    DATASET_INFO_KEY,
+    POINT_CLOUD,
+    point_cloud_feature,
+)
 from lerobot_ximitator.observation.depth import (
     DEPTH_SUFFIX,
     CloudSettings,
     DepthCloudMaker,
     load_calibration,
+    parse_calibration,
 )
-from lerobot_ximitator.observation.settings import DEPTH_CLOUD_KEY, read_dataset_sidecar
+from lerobot_ximitator.observation.settings import DEPTH_CLOUD_KEY, dataset_info
 
 LEROBOT_FRAME_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 """Columns LeRobotDataset writes itself: never copied as features."""
@@ -123,29 +130,33 @@ def convert(cfg: DepthToCloudConfig) -> DepthToCloudSummary:
         )
     src = LeRobotDataset(cfg.repo_id, root=cfg.root)
     src_root = Path(src.root)
+    features = src.meta.features
+    sidecar = dataset_info(features, src_root)
     calib_path = Path(cfg.calibration) if cfg.calibration else src_root / CALIBRATION_FILE
-    if cfg.calibration is None and not calib_path.is_file():
+    if cfg.calibration is None and not calib_path.is_file() and sidecar.get("calibration"):
+        # meta/calibration.json does not survive lerobot-edit-dataset; the copy in meta/info.json does
+        calib_path = Path(f"{src_root}/meta/info.json (features.{DATASET_INFO_FEATURE}.info.{DATASET_INFO_KEY})")
+        calibration = parse_calibration(sidecar["calibration"], str(calib_path))
+    elif cfg.calibration is None and not calib_path.is_file():
         raise FileNotFoundError(
             f"{cfg.repo_id} has no {CALIBRATION_FILE}: pass the cameras' calibration with --calibration=<file> "
             "(intrinsics and camera-to-base pose per depth camera; docs/rgbd.md)"
         )
-    calibration = load_calibration(calib_path)
+    else:
+        calibration = load_calibration(calib_path)
     depth_keys = {name: f"observation.images.{name}{DEPTH_SUFFIX}" for name in calibration}
-    features = src.meta.features
     unknown = [f"{name} ({key})" for name, key in depth_keys.items() if key not in features]
     if unknown:
         present = sorted(k for k in features if k.endswith(DEPTH_SUFFIX))
         raise ValueError(f"{calib_path} calibrates camera(s) {unknown} that {cfg.repo_id} does not have; its depth "
                          f"images: {present or 'none'}. Calibrate the dataset's cameras (by their names).")  # fmt: skip
-    sidecar = read_dataset_sidecar(src_root) or {}
     settings = cloud_settings(cfg.cloud, sidecar)
     maker = DepthCloudMaker(calibration, settings)
     color_keys = {name: f"observation.images.{c.color}" for name, c in calibration.items() if c.color}
     if settings.use_rgb and any(key not in features for key in color_keys.values()):
         raise ValueError(f"use_rgb: {cfg.repo_id} lacks a colour image of {sorted(color_keys.values())}")
 
-    out_features = {POINT_CLOUD: {"dtype": "float32", "shape": (settings.num_points, settings.point_dim),
-                                  "names": ["point", "xyzrgb" if settings.use_rgb else "xyz"]}}  # fmt: skip
+    out_features = {POINT_CLOUD: point_cloud_feature(settings.num_points, settings.point_dim)}
     image_keys = []
     for key, ft in features.items():
         if key in LEROBOT_FRAME_KEYS or key in depth_keys.values():
@@ -178,7 +189,7 @@ def convert(cfg: DepthToCloudConfig) -> DepthToCloudSummary:
                     if settings.use_rgb
                     else None
                 )
-                frame = {POINT_CLOUD: maker.make(depths, colors), "task": item["task"]}
+                frame = {POINT_CLOUD: maker.make(depths, colors).reshape(-1), "task": item["task"]}
                 for key in out_features:
                     if key == POINT_CLOUD:
                         continue

@@ -20,8 +20,13 @@ from typing import Any
 import numpy as np
 
 from lerobot_ximitator.data.object_pose import add_object_pose
-from lerobot_ximitator.data.writer import RecordDatasetConfig, resolve_root, staged_dataset, write_json_atomic
-from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_SIDECAR
+from lerobot_ximitator.data.writer import (
+    RecordDatasetConfig,
+    resolve_root,
+    staged_dataset,
+    write_dataset_metadata,
+)
+from lerobot_ximitator.features import CALIBRATION_FILE
 
 
 @dataclass
@@ -86,8 +91,9 @@ def add_sim_poses(cfg: AddSimPosesConfig) -> Path:
                          for i, e in enumerate(episodes)],
             "source": {"lerobot_record": {"repo_id": cfg.repo_id, "root": str(meta.root)}, "robot_log": str(cfg.log_dir)},
         }  # fmt: skip
+        extra = {}
         if "calibration" in robot:
             sidecar["calibration"] = robot["calibration"]
-            write_json_atomic(tmp / CALIBRATION_FILE, robot["calibration"])
-        write_json_atomic(tmp / DATASET_SIDECAR, sidecar)
+            extra[CALIBRATION_FILE] = robot["calibration"]
+        write_dataset_metadata(tmp, sidecar, extra)
     return root

@@ -28,8 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_ximitator.features import DATASET_SIDECAR, OBJECT_POSE, POINT_CLOUD
+from lerobot_ximitator.features import (
+    DATASET_INFO_FEATURE,
+    DATASET_INFO_KEY,
+    DATASET_SIDECAR,
+    OBJECT_POSE,
+    POINT_CLOUD,
+    point_cloud_feature,
+)
 from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.settings import carried_info
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
@@ -91,11 +99,7 @@ def dataset_features(
             "info": {"is_depth_map": True},
         }
     else:
-        feats[POINT_CLOUD] = {
-            "dtype": "float32",
-            "shape": (o.num_points, o.point_dim),
-            "names": o.point_names,
-        }
+        feats[POINT_CLOUD] = point_cloud_feature(o.num_points, o.point_dim)  # stored flat: (P*C,)
     feats.update({
         "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
         OBJECT_POSE: {
@@ -126,7 +130,7 @@ def dataset_frame(
         "task": task,
     }
     if "point_cloud" in obs:
-        frame[POINT_CLOUD] = obs["point_cloud"]
+        frame[POINT_CLOUD] = np.asarray(obs["point_cloud"]).reshape(-1)  # (P, C) -> the stored (P*C,)
     for key in obs:
         if key.endswith("_depth"):  # an RGB-D camera's depth (obs.depth), named as LeRobot names it
             frame[f"{IMAGES}.{key}"] = obs[key]
@@ -289,6 +293,28 @@ def temp_dirs_for(root: Path) -> list[Path]:
     return sorted([*_siblings(root, "recording").values(), *_siblings(root, "old").values()])
 
 
+def write_dataset_metadata(
+    root: Path, sidecar: dict[str, Any], extra_files: dict[str, Any] | None = None
+) -> None:
+    """Write what this package knows about the finished dataset at ``root``: ``sidecar`` to
+    :data:`~lerobot_ximitator.features.DATASET_SIDECAR`, its carried fields
+    (:func:`~lerobot_ximitator.observation.settings.carried_info`) into ``meta/info.json`` (where every
+    LeRobot dataset tool copies them), and each of ``extra_files`` (``{path relative to root: JSON}``)."""
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    feature = info["features"].get(DATASET_INFO_FEATURE)
+    if feature is None:
+        raise ValueError(
+            f"the dataset at {root} has no {DATASET_INFO_FEATURE!r} feature, which carries this package's "
+            "settings in meta/info.json; record the robot's state"
+        )
+    feature["info"] = {**(feature.get("info") or {}), DATASET_INFO_KEY: carried_info(sidecar)}
+    write_json_atomic(info_path, info)
+    write_json_atomic(root / DATASET_SIDECAR, sidecar)
+    for rel, obj in (extra_files or {}).items():
+        write_json_atomic(root / rel, obj)
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON so that ``path`` holds either nothing or the whole file (write aside, then rename)."""
     part = path.with_name(path.name + ".part")
@@ -401,14 +427,12 @@ class DatasetWriter:
         return self.episodes - 1
 
     def commit(self, sidecar: dict[str, Any], extra_files: dict[str, Any] | None = None) -> None:
-        """Finalize, write ``sidecar`` to :data:`~lerobot_ximitator.features.DATASET_SIDECAR` (and each of
-        ``extra_files``, ``{path relative to the root: JSON object}``) and install the dataset at the root."""
+        """Finalize, write ``sidecar`` and ``extra_files`` (:func:`write_dataset_metadata`) and install the
+        dataset at the root."""
         if self.frames == 0:
             raise RuntimeError("No episode to write: nothing was installed.")
         self.ds.finalize()
-        write_json_atomic(self.tmp / DATASET_SIDECAR, sidecar)
-        for rel, obj in (extra_files or {}).items():
-            write_json_atomic(self.tmp / rel, obj)
+        write_dataset_metadata(self.tmp, sidecar, extra_files)
         images = self.tmp / "images"
         if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)  # video mode leaves empty per-camera PNG folders behind

@@ -49,7 +49,8 @@ def set_observation_features(
     features.pop(depth, None)
     features_map.pop(depth, None)
     features_map["point_cloud"] = POINT_CLOUD
-    # Same type LeRobot's dataset_to_policy_features gives a recorded (P, C) float feature.
+    # The type LeRobot's dataset_to_policy_features gives the recorded cloud (stored flat, (P*C,)); env
+    # and policy see (P, C).
     features["point_cloud"] = PolicyFeature(type=FeatureType.STATE, shape=(obs.num_points, obs.point_dim))
 
 

@@ -229,11 +229,6 @@ class ObservationConfig:
         """Names of the ``agent_pos`` dimensions (dataset feature metadata)."""
         return list(STATE_NAMES[self.state])
 
-    @property
-    def point_names(self) -> list[str]:
-        """Names of the two ``point_cloud`` axes (dataset feature metadata)."""
-        return ["point", "xyzrgb" if self.use_rgb else "xyz"]
-
     def to_dict(self) -> dict[str, Any]:
         """The resolved settings, JSON-serialisable: every field that changes what a policy sees.
 

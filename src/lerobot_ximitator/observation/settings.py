@@ -2,8 +2,10 @@
 
 A point-cloud policy only works on observations made the way its training data was made: the same
 camera, image size, crop box, number of points and state definition. The recorder writes these
-settings into the dataset's sidecar (``meta/ximitator.json``, key ``"obs"``; recordings made before it
-was renamed have ``meta/x_metaworld.json``, which is still read); a policy trained on that
+settings into the dataset's ``meta/info.json``, in ``features["observation.state"]["info"]["ximitator"]``
+(:func:`dataset_info`: every LeRobot dataset tool copies a feature's metadata, so the settings survive
+``lerobot-edit-dataset``; recordings made before that have them only in the sidecar file
+``meta/ximitator.json`` or ``meta/x_metaworld.json``, still read); a policy trained on that
 dataset copies them into its config (``observation_settings``, saved in ``config.json``); the
 env (``x_metaworld``, ``x_adroit``, ``x_fetch``) announces its own settings in every transition's ``info`` through its env
 pre-processor (:class:`ObservationSettingsInfoStep`); and the policy compares the two at the first
@@ -22,11 +24,23 @@ from typing import Any
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.processor import InfoProcessorStep
 
-from lerobot_ximitator.features import DATASET_SIDECAR, LEGACY_DATASET_SIDECARS
+from lerobot_ximitator.features import (
+    DATASET_INFO_FEATURE,
+    DATASET_INFO_KEY,
+    DATASET_SIDECAR,
+    LEGACY_DATASET_SIDECARS,
+    POINT_CLOUD,
+    point_cloud_shape,
+)
 from lerobot_ximitator.observation.config import ObservationConfig
 
 DEPTH_CLOUD_KEY = "depth_cloud"
 """Sidecar key of a dataset whose clouds were made from depth images: ``{"calibration", "settings"}``."""
+
+CARRIED_FIELDS = ("env_type", "obs", "obs_preset", "calibration", DEPTH_CLOUD_KEY)
+"""Sidecar fields that policies and our tools need after any edit: also written into ``meta/info.json``
+(:data:`~lerobot_ximitator.features.DATASET_INFO_KEY`). The rest of the sidecar (tasks, targets, each
+episode's reset seed, provenance) describes one recording as it was made and stays in the file only."""
 
 INFO_KEY = "x_observation_settings"
 """Key of the env's observation settings in a transition's / batch's ``info`` dict."""
@@ -66,13 +80,53 @@ def read_dataset_sidecar(root: str | Path | None) -> dict[str, Any] | None:
     return sidecar
 
 
-def read_dataset_observation_settings(root: str | Path | None) -> dict[str, Any] | None:
-    """The observation settings a dataset was recorded with, or None if it does not say.
+def carried_info(sidecar: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`CARRIED_FIELDS` of a sidecar: what goes into ``meta/info.json``."""
+    return {k: sidecar[k] for k in CARRIED_FIELDS if sidecar.get(k) is not None}
 
-    Raises ValueError if the sidecar file exists but is damaged (see :func:`read_dataset_sidecar`).
+
+def dataset_info(features: dict[str, Any] | None, root: str | Path | None = None) -> dict[str, Any]:
+    """What this package knows about a dataset: its sidecar file's fields (if ``root`` has one), with
+    the :data:`CARRIED_FIELDS` from ``meta/info.json``'s features (``features``: ``meta.features``) on top.
+
+    After a ``lerobot-edit-dataset`` operation only ``meta/info.json``'s part remains; recordings made
+    before it existed have only the file. ``features=None`` reads them from ``root``'s ``meta/info.json``.
+    Empty dict when neither says anything. Raises ValueError if the entry or the sidecar is damaged.
     """
-    settings = (read_dataset_sidecar(root) or {}).get("obs")
+    if features is None and root is not None and (Path(root) / "meta" / "info.json").is_file():
+        features = json.loads((Path(root) / "meta" / "info.json").read_text()).get("features")
+    entry = ((features or {}).get(DATASET_INFO_FEATURE) or {}).get("info") or {}
+    carried = entry.get(DATASET_INFO_KEY) if isinstance(entry, dict) else None
+    if carried is not None and not isinstance(carried, dict):
+        raise ValueError(
+            f"meta/info.json: features[{DATASET_INFO_FEATURE!r}]['info'][{DATASET_INFO_KEY!r}] is not a JSON "
+            "object; re-record the dataset (or remove that entry to train without the settings check)"
+        )
+    return {**(read_dataset_sidecar(root) or {}), **(carried or {})}
+
+
+def read_dataset_observation_settings(
+    features: dict[str, Any] | None, root: str | Path | None = None
+) -> dict[str, Any] | None:
+    """The observation settings a dataset was recorded with (:func:`dataset_info`), or None if it does not say."""
+    settings = dataset_info(features, root).get("obs")
     return resolved(settings) if isinstance(settings, dict) else None
+
+
+def adopt_dataset(config: Any, dataset_meta: Any) -> None:
+    """Training: what a policy takes from its dataset's metadata, before it checks its features.
+
+    The point cloud's (P, C) shape (a dataset stores it flat: :func:`~lerobot_ximitator.features.point_cloud_shape`),
+    then the observation settings and depth-cloud recipe (:func:`adopt_dataset_observation_settings`).
+    ``dataset_meta`` is what lerobot-train passes to a policy's constructor (None when loaded for evaluation).
+    """
+    if dataset_meta is None:
+        return
+    stored = (getattr(dataset_meta, "features", None) or {}).get(POINT_CLOUD)
+    feature = (config.input_features or {}).get(POINT_CLOUD)
+    if stored is not None and feature is not None and len(feature.shape) == 1:
+        config.input_features[POINT_CLOUD] = PolicyFeature(type=feature.type, shape=point_cloud_shape(stored))
+    adopt_dataset_observation_settings(config, dataset_meta)
 
 
 def adopt_dataset_observation_settings(config: Any, dataset_meta: Any) -> None:
@@ -81,11 +135,13 @@ def adopt_dataset_observation_settings(config: Any, dataset_meta: Any) -> None:
     ``dataset_meta`` is what lerobot-train passes to a policy's constructor (None when the policy is
     loaded for evaluation: the settings then come from the saved config).
     """
-    root = getattr(dataset_meta, "root", None)
-    settings = read_dataset_observation_settings(root)
-    if settings is not None:
-        config.observation_settings = settings
-    depth_cloud = (read_dataset_sidecar(root) or {}).get(DEPTH_CLOUD_KEY)
+    if dataset_meta is None:
+        return
+    info = dataset_info(getattr(dataset_meta, "features", None), getattr(dataset_meta, "root", None))
+    settings = info.get("obs")
+    if isinstance(settings, dict):
+        config.observation_settings = resolved(settings)
+    depth_cloud = info.get(DEPTH_CLOUD_KEY)
     if depth_cloud is not None and hasattr(config, "depth_cloud"):
         config.depth_cloud = depth_cloud  # the preprocessor makes the cloud from depth the same way
 

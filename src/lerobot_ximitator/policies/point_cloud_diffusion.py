@@ -33,7 +33,7 @@ from lerobot_ximitator.core.ema import ParameterEMA, lerobot_train_is_resuming, 
 from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.features import POINT_CLOUD
 from lerobot_ximitator.observation.settings import (
-    adopt_dataset_observation_settings,
+    adopt_dataset,
     check_observation_settings,
 )
 from lerobot_ximitator.policies.model_card import ModelCardMixin
@@ -155,6 +155,12 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
                 f"{sorted(self.input_features)}. Record MetaWorld demos with `lerobot-ximitator-record`."
             )
         shape = tuple(self.input_features[POINT_CLOUD].shape)
+        if len(shape) == 1:
+            raise ValueError(
+                f"'{POINT_CLOUD}' has a dataset's flat shape {shape}: build the policy with the dataset's "
+                "metadata (dataset_meta=..., as lerobot-train does) or give input_features its (P, C) shape "
+                "(lerobot_ximitator.features.point_cloud_shape(dataset.meta.features[...]))"
+            )
         if len(shape) != 2 or shape[1] not in (3, 6):
             raise ValueError(f"'{POINT_CLOUD}' must have shape (P, 3) or (P, 6), got {shape}")
         if self.use_point_color and shape[1] != 6:
@@ -187,6 +193,9 @@ class PointCloudDiffusionPolicy(ModelCardMixin, PreTrainedPolicy):
 
     def __init__(self, config: PointCloudDiffusionConfig, **kwargs):
         super().__init__(config)
+        # Training: the dataset's (P, C) cloud shape (stored flat), observation settings (checked at
+        # evaluation) and depth-cloud recipe.
+        adopt_dataset(config, kwargs.get("dataset_meta"))
         config.validate_features()
         self.config = config
         self.action_dim = config.action_feature.shape[0]
@@ -194,8 +203,6 @@ class PointCloudDiffusionPolicy(ModelCardMixin, PreTrainedPolicy):
         # lerobot-train resumes (from_pretrained): a policy loaded for evaluation holds the saved EMA
         # weights and needs no second copy.
         self._ema: ParameterEMA | None = None
-        # Training: remember how the dataset's observations were made (checked at evaluation).
-        adopt_dataset_observation_settings(config, kwargs.get("dataset_meta"))
 
     def _build_action_head(self, feature_dim: int) -> None:
         """The action diffusion head over (B, H, Da) chunks, conditioned on F_vis (B, feature_dim)."""

@@ -30,7 +30,7 @@ from lerobot_ximitator.core.interaction import PoseActionInteraction
 from lerobot_ximitator.core.validation import check_finite, check_observation
 from lerobot_ximitator.core.x_policy import InteractionPolicyMixin
 from lerobot_ximitator.observation.settings import (
-    adopt_dataset_observation_settings,
+    adopt_dataset,
     check_observation_settings,
 )
 from lerobot_ximitator.policies.model_card import ModelCardMixin
@@ -170,6 +170,7 @@ class XACTPolicy(InteractionPolicyMixin, ModelCardMixin, ACTPolicy):
     def __init__(self, config: XACTConfig, **kwargs):
         # ACTPolicy.__init__ would build (and maybe download weights for) a plain ACT network first.
         PreTrainedPolicy.__init__(self, config)
+        adopt_dataset(config, kwargs.get("dataset_meta"))  # training: the dataset's observation settings
         config.validate_features()
         self.config = config
         self.model = XACT(config)
@@ -182,7 +183,6 @@ class XACTPolicy(InteractionPolicyMixin, ModelCardMixin, ACTPolicy):
             n_heads=config.n_heads,
             dropout=config.dropout,
         )
-        adopt_dataset_observation_settings(config, kwargs.get("dataset_meta"))
         self.reset()
 
     def eval(self) -> XACTPolicy:

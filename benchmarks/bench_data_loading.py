@@ -72,7 +72,7 @@ from lerobot.configs.train import TrainPipelineConfig  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from lerobot.datasets.sampler import EpisodeAwareSampler  # noqa: E402
 from lerobot.policies.act.configuration_act import ACTConfig  # noqa: E402
-from tiny_dataset import make_tiny_dataset  # noqa: E402
+from tiny_dataset import LAYOUTS, make_tiny_dataset  # noqa: E402
 
 import lerobot_ximitator  # noqa: E402, F401  (installs the factory hooks)
 from lerobot_ximitator.data import frame_cache, windows  # noqa: E402
@@ -117,7 +117,8 @@ def run_columns(args: argparse.Namespace) -> str:
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"
-        make_tiny_dataset(root, num_episodes=EPISODES, episode_length=EPISODE_LENGTH, num_points=NUM_POINTS)
+        make_tiny_dataset(root, num_episodes=EPISODES, episode_length=EPISODE_LENGTH, num_points=NUM_POINTS,
+                          layout=args.layout)  # fmt: skip
         cfg = TrainPipelineConfig(
             dataset=DatasetConfig(repo_id="local/tiny", root=str(root)), policy=XDP3Config(device="cpu")
         )
@@ -178,8 +179,9 @@ def run_columns(args: argparse.Namespace) -> str:
         f"command: {command()}",
         f"date:    {datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds')}",
         f"machine: {machine()}",
-        f"data:    {EPISODES} episodes x {EPISODE_LENGTH} frames, point cloud ({NUM_POINTS}, 3), state (4,), "
-        "object pose (9,), action (4,), float32, no video",
+        f"data:    {EPISODES} episodes x {EPISODE_LENGTH} frames, point cloud ({NUM_POINTS}, 3) stored "
+        + ("flat, (P*3,)" if args.layout == "flat" else "as a (P, 3) array column (recordings before the flat layout)")
+        + ", state (4,), object pose (9,), action (4,), float32, no video",
         f"frames loaded per sample: {windows_used}",
         f"readers: fast = {readers['fast']} (make_dataset for x_dp3), lerobot = {readers['lerobot']} "
         "(LeRobotDataset built directly, same windows)",
@@ -404,6 +406,10 @@ def main() -> None:
     parser.add_argument(
         "--case", choices=("all", *SECTION_TITLES), default="all", help="which case to run (default all)"
     )
+    parser.add_argument(
+        "--layout", choices=LAYOUTS, default="flat",
+        help="columns case: how the cloud is stored (flat: what this package writes; legacy: (P, 3) array)",
+    )  # fmt: skip
     args = parser.parse_args()
     if not windows.fast_reads_enabled():
         raise SystemExit(f"{windows.FAST_READS_ENV}=0: nothing to compare")

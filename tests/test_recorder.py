@@ -21,8 +21,9 @@ from lerobot_ximitator.data.recorder import RecordConfig, RecordDatasetConfig, r
 from lerobot_ximitator.data.writer import recover_interrupted_install, temp_dirs_for
 from lerobot_ximitator.envs.tasks import XMETAWORLD_FPS, expert_policy_name, task_description
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
-from lerobot_ximitator.features import DATASET_SIDECAR
+from lerobot_ximitator.features import DATASET_SIDECAR, point_cloud_shape
 from lerobot_ximitator.observation.config import ObservationConfig
+from lerobot_ximitator.observation.settings import carried_info
 from lerobot_ximitator.pose import pose_feature_names
 
 
@@ -60,7 +61,8 @@ def test_dataset_loads_with_expected_features(recorded_dataset):
     assert ds.fps == XMETAWORLD_FPS
     assert ds.num_episodes == RECORDED_EPISODES and ds.num_frames == summary.frames
     f = ds.meta.features
-    assert tuple(f["observation.point_cloud"]["shape"]) == (512, 3)
+    assert tuple(f["observation.point_cloud"]["shape"]) == (512 * 3,)  # stored flat, row-major
+    assert point_cloud_shape(f["observation.point_cloud"]) == (512, 3)
     assert f["observation.point_cloud"]["dtype"] == "float32"
     assert tuple(f["observation.state"]["shape"]) == (9,)
     assert tuple(f["observation.object_pose"]["shape"]) == (9,)
@@ -68,11 +70,13 @@ def test_dataset_loads_with_expected_features(recorded_dataset):
     assert tuple(f["action"]["shape"]) == (4,)
     assert f["observation.image"]["dtype"] == "video"
     item = ds[0]
-    assert item["observation.point_cloud"].shape == (512, 3)
+    assert item["observation.point_cloud"].shape == (512 * 3,)
     assert item["observation.image"].shape == (3, 128, 128)
     assert item["task"] == task_description(RECORDED_TASK)
     side = json.loads((summary.root / DATASET_SIDECAR).read_text())
     assert side["obs"]["num_points"] == 512 and side["fps"] == XMETAWORLD_FPS
+    # what policies need travels in meta/info.json too, where LeRobot's dataset tools copy it
+    assert f["observation.state"]["info"]["ximitator"] == carried_info(side) and carried_info(side)["obs"] == side["obs"]
     assert side["obs"] == cfg.obs.to_dict() and side["obs_preset"] == "default"
     assert [e["episode_index"] for e in side["episodes"]] == list(range(RECORDED_EPISODES))
     assert sum(e["frames"] for e in side["episodes"]) == ds.num_frames
@@ -366,7 +370,7 @@ def test_cli_main(tmp_path, monkeypatch, capsys):
     assert "kept 1" in out and "frames/s" in out and str(root) in out
     ds = _load(root, "local/cli")
     assert ds.meta.features["observation.image"]["dtype"] == "image"
-    assert tuple(ds.meta.features["observation.point_cloud"]["shape"]) == (128, 3)
+    assert point_cloud_shape(ds.meta.features["observation.point_cloud"]) == (128, 3)
     assert ds[0]["observation.image"].shape == (3, 64, 64)
     assert ds.meta.features["observation.state"]["names"][0] == "hand.x"  # dp3's state
     side = _sidecar(root)

@@ -56,7 +56,7 @@ def test_the_recording_is_a_standard_rgbd_dataset(rgbd):
     )
     cloud_info = json.loads((rgbd["cloud"] / "meta" / "info.json").read_text())["features"]
     assert (
-        cloud_info[POINT_CLOUD]["shape"] == [128, 3] and "observation.images.corner2_depth" not in cloud_info
+        cloud_info[POINT_CLOUD]["shape"] == [128 * 3] and "observation.images.corner2_depth" not in cloud_info
     )
     sidecar = json.loads((rgbd["cloud"] / DATASET_SIDECAR).read_text())
     assert sidecar["depth_cloud"]["calibration"]["cameras"]["corner2"] == calibration

@@ -51,3 +51,34 @@ def test_a_torch_dataloader_draws_from_the_global_rng_when_it_starts():
     before = torch.get_rng_state()
     iter(DataLoader(list(range(8)), sampler=SequentialSampler(range(8)), num_workers=0))
     assert not torch.equal(before, torch.get_rng_state())
+
+
+def test_lerobot_convert_image_to_video_drops_the_cameras_stats_that_train_then_reads(tmp_path):
+    """LeRobot: ``convert_image_to_video`` writes the new dataset's stats without the converted cameras,
+    and ``make_dataset`` (lerobot-train), with its default ``use_imagenet_stats=True``, indexes them."""
+    import lerobot.datasets.factory as lerobot_factory
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.datasets.dataset_tools import convert_image_to_video_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
+        "action": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
+        "observation.images.cam": {"dtype": "image", "shape": (64, 64, 3), "names": ["height", "width", "channels"]},
+    }
+    ds = LeRobotDataset.create(repo_id="local/img", fps=10, features=features, root=tmp_path / "img", use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        ds.add_frame({"observation.state": np.zeros(2, np.float32), "action": np.zeros(2, np.float32), "task": "t",
+                      "observation.images.cam": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)})  # fmt: skip
+    ds.save_episode()
+    ds.finalize()
+    assert "observation.images.cam" in LeRobotDataset("local/img", root=tmp_path / "img").meta.stats
+    video = convert_image_to_video_dataset(ds, output_dir=tmp_path / "video", repo_id="local/video", num_workers=1)
+    assert "observation.images.cam" not in video.meta.stats  # the fault
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/video", root=str(tmp_path / "video")),
+                              policy=ACTConfig(device="cpu"))  # fmt: skip
+    with pytest.raises(KeyError, match="observation.images.cam"):
+        lerobot_factory.make_dataset(cfg)

@@ -210,6 +210,14 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     proc = subprocess.run(convert_args, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "kept 3 episodes" in proc.stdout
+    # drop a demo with LeRobot's own tool (our datasets are standard ones), and train on what is left
+    edited = tmp_path / "door_edited"
+    proc = subprocess.run([str(BIN / "lerobot-edit-dataset"), "--repo_id=local/tiny", f"--root={data}",
+                           "--new_repo_id=local/tiny", f"--new_root={edited}", "--operation.type=delete_episodes",
+                           "--operation.episode_indices=[2]"], env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((edited / "meta" / "info.json").read_text())["total_episodes"] == 2
+    data = edited
     train = tmp_path / "train"
     args = tiny_train_args(data, train, "x_dp3", steps=3) + [
         "--policy.horizon=8",
@@ -218,6 +226,8 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     ckpt = train / "checkpoints" / "last" / "pretrained_model"
+    saved = json.loads((ckpt / "config.json").read_text())["observation_settings"]
+    assert saved["num_points"] == 64 and saved["state"] == "adroit_hand"  # carried through the edit: checked below
     out = tmp_path / "eval"
     proc = subprocess.run(
         [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=x_adroit",

@@ -18,17 +18,32 @@ def test_add_object_pose_to_an_existing_dataset_then_x_dp3_can_train_on_it(tmp_p
     assert new.meta.features["observation.object_pose"]["names"][0] == "obj0.tx@world"
     assert np.allclose(new.hf_dataset.with_format("numpy")[:]["observation.object_pose"], poses)
 
-    from common import small_head
-    from lerobot.utils.feature_utils import dataset_to_policy_features
+    # x_dp3 trains on it: one optimiser step through lerobot-train's dataset, policy and processors
+    import lerobot.datasets.factory as lerobot_factory
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from torch.utils.data import default_collate
 
+    from lerobot_ximitator.core.interaction import InteractionConfig
     from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
-    from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
 
-    feats = dataset_to_policy_features(new.meta.features)
-    out = {"action": feats.pop("action")}
-    config = XDP3Config(input_features=feats, output_features=out, action_head=small_head(), device="cpu")
-    XDP3Policy(config, dataset_meta=new.meta)  # as lerobot-train builds it: the cloud's (P, C) from the metadata
-    assert config.input_features["observation.point_cloud"].shape == (64, 3)
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/with_pose", root=str(tmp_path / "with_pose")),
+                              policy=XDP3Config(device="cpu", interaction=InteractionConfig(n_cond_steps=4)))  # fmt: skip
+    cfg.policy.action_head.down_dims = (32, 64)
+    dataset = lerobot_factory.make_dataset(cfg)
+    policy = make_policy(cfg.policy, ds_meta=dataset.meta)
+    assert cfg.policy.input_features["observation.point_cloud"].shape == (64, 3)  # restored from the flat column
+    pre, _ = make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
+    batch = pre(default_collate([dataset[i] for i in range(0, 20, 3)]))
+    before = policy.interaction.pose_head.state_dict()
+    before = {k: v.clone() for k, v in before.items()}
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and info["loss_pose"] > 0  # the added poses are a training target
+    loss.backward()
+    torch.optim.SGD(policy.parameters(), lr=0.1).step()
+    after = policy.interaction.pose_head.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)  # and the pose head learns from them
 
 
 @pytest.mark.parametrize(

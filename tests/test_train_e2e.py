@@ -87,6 +87,13 @@ def test_fine_tuning_with_policy_path_uses_the_new_datasets_adapted_stats(tmp_pa
     assert proc.returncode == 0, proc.stderr[-4000:]
 
     ckpt_b = tmp_path / "b" / "checkpoints" / "last" / "pretrained_model"
+    # fine-tuning starts a fresh EMA (a resume would continue the first run's): 3 steps, not 3 + 3
+    from safetensors.torch import load_file
+
+    from lerobot_ximitator.core.ema import training_state_file
+
+    assert int(load_file(str(training_state_file(ckpt_a)))["ema_step"]) == 3
+    assert int(load_file(str(training_state_file(ckpt_b)))["ema_step"]) == 3
     policy = XDP3Policy.from_pretrained(ckpt_b)
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(ckpt_b))
     got = find_normalizer(pre)._tensor_stats["observation.object_pose"]

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import hub_capture
 import pytest
+import torch
 from test_eval_e2e import BIN, run
 from test_train_e2e import tiny_train_args
 
@@ -109,6 +110,38 @@ def test_the_pushed_repo_loads_by_id_in_lerobot_eval_pose_eval_and_fine_tuning(p
                      "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false"],
                     hub_cache)  # fmt: skip
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+COMPARE_LOADS = """
+import json, sys, torch
+import lerobot_ximitator
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+cls = get_policy_class("x_dp3")
+obs = {"observation.point_cloud": torch.rand(2, 64, 3, generator=torch.Generator().manual_seed(0)) * 0.3,
+       "observation.state": torch.rand(2, 9, generator=torch.Generator().manual_seed(1))}
+actions = {}
+for name, path in (("hub", sys.argv[1]), ("local", sys.argv[2])):
+    policy = cls.from_pretrained(path).eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=path)
+    torch.manual_seed(0)
+    actions[name] = torch.stack([post(policy.select_action(pre(dict(obs)))) for _ in range(3)])
+fresh = cls(policy.config).eval()  # same architecture and processors, untrained weights
+torch.manual_seed(0)
+actions["fresh"] = torch.stack([post(fresh.select_action(pre(dict(obs)))) for _ in range(3)])
+print(json.dumps({k: v.tolist() for k, v in actions.items()}))
+"""
+
+
+@pytest.mark.slow
+def test_the_repo_loaded_by_id_acts_exactly_like_the_local_checkpoint(pushed, hub_cache):
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", **hub_cache}
+    proc = subprocess.run([sys.executable, "-c", COMPARE_LOADS, REPO, str(pushed["ckpt"])], env=env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    actions = {k: torch.tensor(v) for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+    assert actions["hub"].shape == (3, 2, 4)
+    assert torch.equal(actions["hub"], actions["local"])  # same weights, stats, config and noise
+    assert not torch.allclose(actions["hub"], actions["fresh"], atol=1e-3)  # the check can tell weights apart
 
 
 @pytest.mark.slow

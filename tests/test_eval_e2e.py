@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_train_e2e import tiny_train_args
 
@@ -123,10 +124,14 @@ def test_pose_diagnostics_with_the_oracle_report_success_next_to_the_pose_errors
     out = tmp_path / "oracle"
     run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
          "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=5", f"--oracle={oracle}", f"--output_dir={out}"])  # fmt: skip
-    summary = json.loads((out / "pose_errors.json").read_text())["summary"]
+    report = json.loads((out / "pose_errors.json").read_text())
+    summary, episodes = report["summary"], report["episodes"]
     assert summary["oracle"] == oracle and summary["n_episodes"] == 2
     assert summary["oracle_noise"] == ([0.2, 0.02] if oracle == "gt_noise" else None)
-    assert 0.0 <= summary["success_rate"] <= 1.0 and summary["mean_translation_error_cm"] >= 0
+    # the success next to the errors is the episodes' own, and the error is the mean of their means
+    assert summary["success_rate"] == sum(e["success"] for e in episodes) / 2
+    per_episode = [np.mean(e["trans_cm"]) for e in episodes]
+    assert summary["mean_translation_error_cm"] == pytest.approx(np.mean(per_episode), rel=1e-6) and per_episode[0] > 0
 
 
 @pytest.mark.slow

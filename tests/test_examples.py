@@ -53,7 +53,8 @@ def test_02_adds_poses_and_trains(tmp_path):
     info = json.loads((tmp_path / "mine_pose" / "meta" / "info.json").read_text())
     assert info["features"]["observation.object_pose"]["shape"] == [9]
     assert "observation.object_pose" not in json.loads((tmp_path / "mine" / "meta" / "info.json").read_text())["features"]
-    assert (tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    config = json.loads((tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert config["type"] == "x_dp3" and config["pose_feature"]["shape"] == [9]  # trained with the added poses
 
 
 @pytest.mark.slow

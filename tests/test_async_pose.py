@@ -9,6 +9,7 @@ with a chunk in flight.
 from __future__ import annotations
 
 import copy
+import math
 import threading
 
 import pytest
@@ -88,6 +89,57 @@ def test_the_action_is_returned_before_the_pose_branch_finishes(policy_type):
     release.set()
     assert policy.current_pose.shape == (2, 9)  # waits for the pose branch
     assert finished.is_set()
+
+
+def _first_chunk_without_past(policy, obs_fn, step: int):
+    """The action at ``step`` (a chunk start) with the history dropped just before it."""
+    policy.reset()
+    torch.manual_seed(0)
+    for t in range(step):
+        policy.select_action(obs_fn(2, seed=t))
+    policy.interaction.reset_inference()
+    return policy.select_action(obs_fn(2, seed=step))
+
+
+@pytest.mark.parametrize("policy_type", sorted(X_POLICIES))
+def test_a_pose_job_still_running_at_the_chunk_boundary_gives_the_inline_results(policy_type):
+    """The pose job of the chunk that completes the first N-frame past is held until the call that
+    starts the next chunk has begun (nothing reads the history in between, which would wait for it):
+    that call must wait for it, and every action, the poses and the history come out bit-identical to
+    the inline run's."""
+    background, obs_fn = X_POLICIES[policy_type](async_pose_branch=True)
+    inline, _ = X_POLICIES[policy_type](async_pose_branch=False)
+    with torch.no_grad():  # away from the initialisation, where the past poses' projection starts at zero
+        generator = torch.Generator().manual_seed(0)
+        for p in background.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=generator))
+    inline.load_state_dict(background.state_dict())
+    k, n = background.config.n_action_steps, background.config.interaction.n_cond_steps
+    boundary = k * math.ceil(n / k)  # the first chunk whose condition has a past (N executed frames)
+    steps = boundary + k + 1
+    inline.reset()
+    torch.manual_seed(0)
+    want = [inline.select_action(obs_fn(2, seed=t)) for t in range(steps)]
+    background.reset()
+    torch.manual_seed(0)
+    got = []
+    for t in range(steps):
+        if t == boundary - k:  # hold the pose job of the chunk that starts now
+            if t > 0:  # wait for the job before it, so that only this one is held
+                assert background.current_pose is not None
+            release, finished = _gated_pose_branch(background)
+        if t == boundary:  # its poses are still held back
+            assert not finished.is_set()
+            threading.Timer(0.3, release.set).start()  # freed only once this call is under way
+        got.append(background.select_action(obs_fn(2, seed=t)))
+    assert finished.is_set()
+    for t in range(steps):
+        assert torch.equal(got[t], want[t]), f"action at step {t}"
+    assert torch.equal(background.current_pose, inline.current_pose)
+    for name in ("actions", "poses", "num_filled"):
+        assert torch.equal(getattr(background.interaction.history, name), getattr(inline.interaction.history, name))
+    # the control: at the boundary the past matters (a call that did not wait would act differently)
+    assert not torch.equal(want[boundary], _first_chunk_without_past(inline, obs_fn, boundary))
 
 
 @pytest.mark.parametrize("policy_type", sorted(X_POLICIES))

@@ -28,16 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_ximitator.features import (
-    DATASET_INFO_FEATURE,
-    DATASET_INFO_KEY,
-    DATASET_SIDECAR,
-    OBJECT_POSE,
-    POINT_CLOUD,
-    point_cloud_feature,
-)
+from lerobot_ximitator.features import DATASET_SIDECAR, OBJECT_POSE, POINT_CLOUD, point_cloud_feature
 from lerobot_ximitator.observation.config import ObservationConfig
-from lerobot_ximitator.observation.settings import carried_info
+from lerobot_ximitator.observation.settings import store_dataset_info
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
@@ -296,20 +289,10 @@ def temp_dirs_for(root: Path) -> list[Path]:
 def write_dataset_metadata(
     root: Path, sidecar: dict[str, Any], extra_files: dict[str, Any] | None = None
 ) -> None:
-    """Write what this package knows about the finished dataset at ``root``: ``sidecar`` to
-    :data:`~lerobot_ximitator.features.DATASET_SIDECAR`, its carried fields
-    (:func:`~lerobot_ximitator.observation.settings.carried_info`) into ``meta/info.json`` (where every
-    LeRobot dataset tool copies them), and each of ``extra_files`` (``{path relative to root: JSON}``)."""
-    info_path = root / "meta" / "info.json"
-    info = json.loads(info_path.read_text())
-    feature = info["features"].get(DATASET_INFO_FEATURE)
-    if feature is None:
-        raise ValueError(
-            f"the dataset at {root} has no {DATASET_INFO_FEATURE!r} feature, which carries this package's "
-            "settings in meta/info.json; record the robot's state"
-        )
-    feature["info"] = {**(feature.get("info") or {}), DATASET_INFO_KEY: carried_info(sidecar)}
-    write_json_atomic(info_path, info)
+    """Write what this package knows about the finished dataset at ``root``: its carried fields into
+    ``meta/info.json`` (:func:`~lerobot_ximitator.observation.settings.store_dataset_info`), ``sidecar``
+    to :data:`~lerobot_ximitator.features.DATASET_SIDECAR`, and ``extra_files`` ({path: JSON})."""
+    store_dataset_info(root, sidecar, write_json_atomic)
     write_json_atomic(root / DATASET_SIDECAR, sidecar)
     for rel, obj in (extra_files or {}).items():
         write_json_atomic(root / rel, obj)

@@ -157,7 +157,7 @@ def test_dataset_without_states_replays_its_actions_from_the_seeds(minari_home, 
     episode = next(minari.load_dataset("test/door/seeds-v0").iterate_episodes([1]))
     obs, _ = env.reset(seed=21)
     for t in range(STEPS):
-        np.testing.assert_array_equal(got["observation.point_cloud"][STEPS + t], obs["point_cloud"])
+        np.testing.assert_array_equal(got["observation.point_cloud"][STEPS + t], obs["point_cloud"].reshape(-1))  # stored flat
         obs, *_ = env.step(episode.actions[t])
     env.close()
 

@@ -127,8 +127,8 @@ def test_the_policy_makes_from_depth_the_cloud_it_was_trained_on(rgbd):
     step = DepthToPointCloudStep(**sidecar["depth_cloud"])
     depth = LeRobotDataset("local/rgbd", root=rgbd["rgbd"])[0]["observation.images.corner2_depth"]
     made = step.observation({"observation.images.corner2_depth": depth[None]})[POINT_CLOUD][0]
-    trained_on = LeRobotDataset("local/cloud", root=rgbd["cloud"])[0][POINT_CLOUD]
-    assert torch.equal(made, trained_on)
+    trained_on = LeRobotDataset("local/cloud", root=rgbd["cloud"])[0][POINT_CLOUD]  # stored flat, row-major
+    assert torch.equal(made, trained_on.reshape(made.shape))
 
 
 @pytest.mark.slow

@@ -48,10 +48,14 @@ def _sidecar(root: Path) -> dict:
 
 def _episode_columns(root: Path, repo_id: str, episode: int) -> dict[str, np.ndarray]:
     """Point clouds, states, poses and actions of one recorded episode, as stacked arrays."""
-    cols = _load(root, repo_id).hf_dataset.with_format("numpy")
+    ds = _load(root, repo_id)
+    cols = ds.hf_dataset.with_format("numpy")
     idx = np.flatnonzero(np.asarray(cols["episode_index"]) == episode)
     keys = ("observation.point_cloud", "observation.state", "observation.object_pose", "action")
-    return {k: np.stack(cols[k][idx[0] : idx[-1] + 1]) for k in keys}
+    out = {k: np.stack(cols[k][idx[0] : idx[-1] + 1]) for k in keys}
+    cloud = point_cloud_shape(ds.meta.features["observation.point_cloud"])  # stored flat, row-major
+    out["observation.point_cloud"] = out["observation.point_cloud"].reshape(len(idx), *cloud)
+    return out
 
 
 def test_dataset_loads_with_expected_features(recorded_dataset):
@@ -97,6 +101,7 @@ def test_recording_replays_in_the_eval_env(recorded_dataset):
     ep = np.asarray(cols["episode_index"])
     idx = np.flatnonzero(ep == 0)
     pcs = np.stack(cols["observation.point_cloud"][idx[0] : idx[-1] + 1]).astype(np.float32)
+    pcs = pcs.reshape(len(pcs), *point_cloud_shape(ds.meta.features["observation.point_cloud"]))
     states = np.stack(cols["observation.state"][idx[0] : idx[-1] + 1])
     poses = np.stack(cols["observation.object_pose"][idx[0] : idx[-1] + 1])
     actions = np.stack(cols["action"][idx[0] : idx[-1] + 1])
@@ -147,7 +152,8 @@ def test_recorded_seed_reproduces_the_episode(recorded_dataset):
     assert ok and len(frames) == entry["frames"] == len(rec["action"])
     np.testing.assert_array_equal(np.stack([f["action"] for f in frames]), rec["action"])
     np.testing.assert_array_equal(
-        np.stack([f["observation.point_cloud"] for f in frames]), rec["observation.point_cloud"]
+        np.stack([f["observation.point_cloud"] for f in frames]),  # dataset frames: flat clouds
+        rec["observation.point_cloud"].reshape(len(frames), -1),
     )
 
 

@@ -1,0 +1,93 @@
+"""Hard faults: ``lerobot-train`` killed with SIGKILL at a random moment after its first checkpoint
+(perhaps while a later one is being written; three trials at seeded random moments) resumes from ``checkpoints/last`` exactly as a run that
+was never killed resumes from the same step. (The recorder's and converters' SIGKILL case is in
+``tests/test_recorder.py``: the same atomic writer.)"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1"}
+STEPS = 10
+# a learning rate that moves the weights at every step (no warm-up), so a lost or stale state shows
+EXTRA = ["--policy.interaction.n_cond_steps=4", "--save_freq=2", "--seed=7", "--policy.optimizer_lr=1e-3",
+         "--policy.scheduler_warmup_steps=0", "--policy.scheduler_name=constant"]  # fmt: skip
+
+
+def _run(args: list[str]) -> None:
+    proc = subprocess.run([str(LEROBOT_TRAIN), *args], env=ENV, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+def _resume(output_dir: Path, step: str) -> None:
+    config = output_dir / "checkpoints" / step / "pretrained_model" / "train_config.json"
+    _run(["--resume=true", f"--config_path={config}", f"--steps={STEPS}"])
+
+
+def _final_state(output_dir: Path) -> dict[str, torch.Tensor]:
+    """Everything a further resume would read from the last checkpoint: weights, EMA, optimiser."""
+    ckpt = output_dir / "checkpoints" / f"{STEPS:06d}"
+    out = {}
+    for rel in ("pretrained_model/model.safetensors", "training_state/ema_state.safetensors",
+                "training_state/optimizer_state.safetensors"):  # fmt: skip
+        out |= {f"{rel}:{k}": v for k, v in load_file(str(ckpt / rel)).items()}
+    return out
+
+
+@pytest.mark.slow
+def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_there(tmp_path):
+    from test_train_e2e import tiny_train_args
+    from tiny_dataset import make_tiny_dataset
+
+    root = tmp_path / "ds"
+    make_tiny_dataset(root, num_episodes=2, episode_length=20)
+    reference = tmp_path / "reference"  # never killed: checkpoints at steps 2, 4, 6
+    _run(tiny_train_args(root, reference, "x_dp3", steps=STEPS)[1:] + EXTRA)
+    # kill at a uniform moment of the reference's span between its first and last checkpoints
+    marks = [(reference / "checkpoints" / f"{s:06d}" / "pretrained_model").stat().st_mtime for s in (2, STEPS)]
+    span = marks[1] - marks[0]
+    rng = random.Random(0)
+    resumed_steps = []
+    for trial in range(3):
+        killed = tmp_path / f"killed{trial}"
+        proc = subprocess.Popen([str(LEROBOT_TRAIN), *tiny_train_args(root, killed, "x_dp3", steps=STEPS)[1:], *EXTRA],
+                                env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        first = killed / "checkpoints" / "000002" / "pretrained_model" / "train_config.json"
+        deadline = time.monotonic() + 300
+        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        delay = rng.uniform(0.0, span)  # somewhere in the steps and checkpoint writes that follow
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        step = (killed / "checkpoints" / "last").resolve().name  # the last complete checkpoint
+        if proc.returncode == 0 or step == f"{STEPS:06d}":
+            continue  # it had finished training before the kill: nothing to recover in this trial
+        assert proc.returncode == -signal.SIGKILL
+        resumed_steps.append((step, round(delay, 2)))
+        _resume(killed, step)
+        clean = tmp_path / f"clean{trial}"  # the reference's checkpoint at the same step, resumed the same way
+        shutil.copytree(reference / "checkpoints" / step, clean / "checkpoints" / step)
+        config = clean / "checkpoints" / step / "pretrained_model" / "train_config.json"
+        config.write_text(json.dumps({**json.loads(config.read_text()), "output_dir": str(clean)}))
+        _resume(clean, step)
+        got, want = _final_state(killed), _final_state(clean)
+        assert got.keys() == want.keys()
+        different = [k for k in want if not torch.equal(got[k], want[k])]
+        assert not different, f"killed {delay:.2f} s after checkpoint 2, resumed from {step}: {different[:5]}"
+        assert int(got["training_state/ema_state.safetensors:ema_step"]) == STEPS  # the EMA ran on, not restarted
+    assert resumed_steps, "every trial finished before its kill: nothing was tested"
+    print("killed and resumed from (checkpoint, seconds after checkpoint 2):", resumed_steps)

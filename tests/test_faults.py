@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1"}
@@ -35,6 +35,14 @@ def _run(args: list[str]) -> None:
 def _resume(output_dir: Path, step: str) -> None:
     config = output_dir / "checkpoints" / step / "pretrained_model" / "train_config.json"
     _run(["--resume=true", f"--config_path={config}", f"--steps={STEPS}"])
+
+
+def _copy_checkpoint(run: Path, to: Path, step: str) -> Path:
+    """``run``'s checkpoint ``step`` as the only one of a new output dir ``to`` (resumes write there)."""
+    shutil.copytree(run / "checkpoints" / step, to / "checkpoints" / step)
+    config = to / "checkpoints" / step / "pretrained_model" / "train_config.json"
+    config.write_text(json.dumps({**json.loads(config.read_text()), "output_dir": str(to)}))
+    return to
 
 
 def _final_state(output_dir: Path) -> dict[str, torch.Tensor]:
@@ -79,10 +87,7 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
         assert proc.returncode == -signal.SIGKILL
         resumed_steps.append((step, round(delay, 2)))
         _resume(killed, step)
-        clean = tmp_path / f"clean{trial}"  # the reference's checkpoint at the same step, resumed the same way
-        shutil.copytree(reference / "checkpoints" / step, clean / "checkpoints" / step)
-        config = clean / "checkpoints" / step / "pretrained_model" / "train_config.json"
-        config.write_text(json.dumps({**json.loads(config.read_text()), "output_dir": str(clean)}))
+        clean = _copy_checkpoint(reference, tmp_path / f"clean{trial}", step)  # never killed, resumed alike
         _resume(clean, step)
         got, want = _final_state(killed), _final_state(clean)
         assert got.keys() == want.keys()
@@ -90,4 +95,15 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
         assert not different, f"killed {delay:.2f} s after checkpoint 2, resumed from {step}: {different[:5]}"
         assert int(got["training_state/ema_state.safetensors:ema_step"]) == STEPS  # the EMA ran on, not restarted
     assert resumed_steps, "every trial finished before its kill: nothing was tested"
+
+    # the control: the same comparison tells a resume that lost the optimiser's moments from a clean one
+    clean = _copy_checkpoint(reference, tmp_path / "clean4", "000004")
+    reset = _copy_checkpoint(reference, tmp_path / "reset4", "000004")
+    optimizer = reset / "checkpoints" / "000004" / "training_state" / "optimizer_state.safetensors"
+    state = load_file(str(optimizer))
+    save_file({k: torch.zeros_like(v) if "exp_avg" in k else v for k, v in state.items()}, str(optimizer))
+    _resume(clean, "000004")
+    _resume(reset, "000004")
+    got, want = _final_state(reset), _final_state(clean)
+    assert any(not torch.equal(got[k], want[k]) for k in want if k.startswith("pretrained_model"))
     print("killed and resumed from (checkpoint, seconds after checkpoint 2):", resumed_steps)

@@ -7,8 +7,9 @@ MIN_MAX everywhere, ACT MEAN_STD), with these adaptations (DP3's modes shown):
   the cloud is scaled as a whole and keeps its geometry up to a per-axis scale. Per-point-index
   stats, shape (P, C), would mean nothing after farthest point sampling (the order of points is
   arbitrary). A dataset stores clouds flat, (P*C,) per frame, so LeRobot's stats are per entry; they
-  are pooled here (as are (P, C) stats of older recordings), and the flat clouds of a training batch
-  are restored to (..., P, C) before they are normalised.
+  are pooled here (LeRobot 0.6.1 pools the (P, C) column of older recordings itself; (P, C) stats from
+  elsewhere are pooled here too), and the flat clouds of a training batch are restored to (..., P, C)
+  before they are normalised.
 * ``observation.object_pose``: always MIN_MAX, whatever the policy's mapping says (the pose head
   samples in [-1, 1] and the rotation part must stay rotation-matrix columns): translations are
   min-max scaled per axis (with a range of at least

@@ -132,23 +132,24 @@ def convert(cfg: DepthToCloudConfig) -> DepthToCloudSummary:
     src_root = Path(src.root)
     features = src.meta.features
     sidecar = dataset_info(features, src_root)
-    calib_path = Path(cfg.calibration) if cfg.calibration else src_root / CALIBRATION_FILE
-    if cfg.calibration is None and not calib_path.is_file() and sidecar.get("calibration"):
+    calib_file = Path(cfg.calibration) if cfg.calibration else src_root / CALIBRATION_FILE
+    calib_source = str(calib_file)
+    if cfg.calibration is not None or calib_file.is_file():
+        calibration = load_calibration(calib_file)
+    elif sidecar.get("calibration"):
         # meta/calibration.json does not survive lerobot-edit-dataset; the copy in meta/info.json does
-        calib_path = Path(f"{src_root}/meta/info.json (features.{DATASET_INFO_FEATURE}.info.{DATASET_INFO_KEY})")
-        calibration = parse_calibration(sidecar["calibration"], str(calib_path))
-    elif cfg.calibration is None and not calib_path.is_file():
+        calib_source = f"{src_root}/meta/info.json (features.{DATASET_INFO_FEATURE}.info.{DATASET_INFO_KEY})"
+        calibration = parse_calibration(sidecar["calibration"], calib_source)
+    else:
         raise FileNotFoundError(
             f"{cfg.repo_id} has no {CALIBRATION_FILE}: pass the cameras' calibration with --calibration=<file> "
             "(intrinsics and camera-to-base pose per depth camera; docs/rgbd.md)"
         )
-    else:
-        calibration = load_calibration(calib_path)
     depth_keys = {name: f"observation.images.{name}{DEPTH_SUFFIX}" for name in calibration}
     unknown = [f"{name} ({key})" for name, key in depth_keys.items() if key not in features]
     if unknown:
         present = sorted(k for k in features if k.endswith(DEPTH_SUFFIX))
-        raise ValueError(f"{calib_path} calibrates camera(s) {unknown} that {cfg.repo_id} does not have; its depth "
+        raise ValueError(f"{calib_source} calibrates camera(s) {unknown} that {cfg.repo_id} does not have; its depth "
                          f"images: {present or 'none'}. Calibrate the dataset's cameras (by their names).")  # fmt: skip
     settings = cloud_settings(cfg.cloud, sidecar)
     maker = DepthCloudMaker(calibration, settings)

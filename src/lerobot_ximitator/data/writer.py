@@ -30,7 +30,7 @@ import numpy as np
 
 from lerobot_ximitator.features import DATASET_SIDECAR, OBJECT_POSE, POINT_CLOUD, point_cloud_feature
 from lerobot_ximitator.observation.config import ObservationConfig
-from lerobot_ximitator.observation.settings import store_dataset_info
+from lerobot_ximitator.observation.settings import with_carried_info
 from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
@@ -290,9 +290,10 @@ def write_dataset_metadata(
     root: Path, sidecar: dict[str, Any], extra_files: dict[str, Any] | None = None
 ) -> None:
     """Write what this package knows about the finished dataset at ``root``: its carried fields into
-    ``meta/info.json`` (:func:`~lerobot_ximitator.observation.settings.store_dataset_info`), ``sidecar``
+    ``meta/info.json`` (:func:`~lerobot_ximitator.observation.settings.with_carried_info`), ``sidecar``
     to :data:`~lerobot_ximitator.features.DATASET_SIDECAR`, and ``extra_files`` ({path: JSON})."""
-    store_dataset_info(root, sidecar, write_json_atomic)
+    info_path = root / "meta" / "info.json"
+    write_json_atomic(info_path, with_carried_info(json.loads(info_path.read_text()), sidecar))
     write_json_atomic(root / DATASET_SIDECAR, sidecar)
     for rel, obj in (extra_files or {}).items():
         write_json_atomic(root / rel, obj)

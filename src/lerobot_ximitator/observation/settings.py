@@ -85,19 +85,17 @@ def carried_info(sidecar: dict[str, Any]) -> dict[str, Any]:
     return {k: sidecar[k] for k in CARRIED_FIELDS if sidecar.get(k) is not None}
 
 
-def store_dataset_info(root: Path, sidecar: dict[str, Any], write_json: Any) -> None:
-    """Put the :data:`CARRIED_FIELDS` of ``sidecar`` into the ``meta/info.json`` of the dataset at ``root``
-    (``write_json(path, obj)`` writes atomically), where every LeRobot dataset tool copies them."""
-    info_path = Path(root) / "meta" / "info.json"
-    info = json.loads(info_path.read_text())
+def with_carried_info(info: dict[str, Any], sidecar: dict[str, Any]) -> dict[str, Any]:
+    """``meta/info.json`` content ``info`` with the :data:`CARRIED_FIELDS` of ``sidecar`` put where every
+    LeRobot dataset tool copies them (updated in place and returned)."""
     feature = info["features"].get(DATASET_INFO_FEATURE)
     if feature is None:
         raise ValueError(
-            f"the dataset at {root} has no {DATASET_INFO_FEATURE!r} feature, which carries this package's "
-            "settings in meta/info.json; record the robot's state"
+            f"the dataset has no {DATASET_INFO_FEATURE!r} feature, which carries this package's settings "
+            "in meta/info.json; record the robot's state"
         )
     feature["info"] = {**(feature.get("info") or {}), DATASET_INFO_KEY: carried_info(sidecar)}
-    write_json(info_path, info)
+    return info
 
 
 def dataset_info(features: dict[str, Any] | None, root: str | Path | None = None) -> dict[str, Any]:

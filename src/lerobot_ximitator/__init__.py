@@ -8,6 +8,7 @@ data windows X- policies need (:mod:`lerobot_ximitator.data.windows`).
 
 # isort: off
 from lerobot_ximitator import mujoco_gl as _mujoco_gl  # noqa: F401  (first: MUJOCO_GL before anything imports mujoco)
+
 # isort: on
 from lerobot_ximitator import processing as _processing  # noqa: F401  (registers the normaliser step)
 from lerobot_ximitator.data import windows as _windows

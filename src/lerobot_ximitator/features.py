@@ -34,6 +34,14 @@ CALIBRATION_FILE = "meta/calibration.json"
 """File, relative to a dataset root, with its depth cameras' calibration (``lerobot-ximitator-depth-to-cloud``
 reads it when no ``--calibration`` is given; the recorder writes it for RGB-D recordings)."""
 
+MARKERS_FILE = "meta/markers.json"
+"""File, relative to a dataset root, naming the fiducial marker on each target object (dictionary, id, size,
+pose on the object): ``lerobot-ximitator-label-poses`` reads it; ``--sticker.enabled`` recordings write it."""
+
+OBJECTS_FILE = "meta/objects.json"
+"""File, relative to a dataset root, with each target object's mesh (paths relative to ``meta/``) for depth
+tracking: ``lerobot-ximitator-label-poses`` reads it; ``--sticker.enabled`` recordings write it."""
+
 
 DATASET_INFO_KEY = "ximitator"
 """Key, inside ``meta/info.json``'s ``features["observation.state"]["info"]``, of what our policies need

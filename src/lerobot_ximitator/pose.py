@@ -240,3 +240,52 @@ def pose9d_from_matrix_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
 def pose9d_to_matrix_np(pose: np.ndarray) -> np.ndarray:
     """(..., 9n) pose vectors -> (..., n, 4, 4) float64 transforms (through the torch decoder)."""
     return pose9d_to_matrix(torch.as_tensor(np.asarray(pose), dtype=torch.float64)).numpy()
+
+
+# --------------------------------------------------------------------------------------
+# rigid transforms (4x4, numpy): checks, distances and means, for the pose labeller
+# --------------------------------------------------------------------------------------
+
+
+def check_rigid_np(transform: np.ndarray, what: str = "transform") -> None:
+    """Raise ValueError (naming ``what``) unless ``transform`` is a finite 4x4 rigid transform."""
+    t = np.asarray(transform, dtype=np.float64)
+    if t.shape != (4, 4) or not np.isfinite(t).all():
+        raise ValueError(f"{what} must be a 4x4 matrix of finite numbers, got shape {t.shape}")
+    r = t[:3, :3]
+    if (
+        not np.allclose(r @ r.T, np.eye(3), atol=1e-4)
+        or np.linalg.det(r) < 0
+        or not np.allclose(t[3], [0, 0, 0, 1])
+    ):
+        raise ValueError(
+            f"{what} must be rigid: an orthonormal rotation (det +1) in the top-left 3x3, last row 0 0 0 1"
+        )
+
+
+def rotation_angle_deg_np(a: np.ndarray, b: np.ndarray) -> float:
+    """Geodesic angle between the rotations of two transforms (4x4 or 3x3), degrees."""
+    r = np.asarray(a)[:3, :3].T @ np.asarray(b)[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def transform_errors_np(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per transform of (..., 4, 4) stacks: (translation error (m), rotation error (deg)), each (...)."""
+    pred, true = np.asarray(pred, np.float64), np.asarray(true, np.float64)
+    trans = np.linalg.norm(pred[..., :3, 3] - true[..., :3, 3], axis=-1)
+    rel = np.swapaxes(pred[..., :3, :3], -1, -2) @ true[..., :3, :3]
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return trans, np.degrees(np.arccos(cos))
+
+
+def mean_transform_np(transforms: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Weighted mean of (K, 4, 4) rigid transforms: mean translation, rotation by the quaternion mean
+    (``scipy.spatial.transform.Rotation.mean``, the chordal L2 mean). Returns (4, 4)."""
+    from scipy.spatial.transform import Rotation
+
+    transforms = np.asarray(transforms, np.float64)
+    w = np.ones(len(transforms)) if weights is None else np.asarray(weights, np.float64)
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_matrix(transforms[:, :3, :3]).mean(weights=w).as_matrix()
+    out[:3, 3] = np.average(transforms[:, :3, 3], axis=0, weights=w)
+    return out

@@ -368,7 +368,9 @@ class ReadoutCond(nn.Module):
             return context.base
         if self.query != "replace":
             if context.query is None:
-                raise ValueError(f"readout_query={self.query!r} needs the base's learned query (Readouts.query)")
+                raise ValueError(
+                    f"readout_query={self.query!r} needs the base's learned query (Readouts.query)"
+                )
             phi = READOUT_QUERIES[self.query](phi, context.query)
         return torch.where(has_past.unsqueeze(-1), context.decode(phi), context.base)
 

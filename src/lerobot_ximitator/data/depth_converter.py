@@ -38,6 +38,7 @@ from lerobot_ximitator.features import (
 )
 from lerobot_ximitator.observation.depth import (
     DEPTH_SUFFIX,
+    CameraCalibration,
     CloudSettings,
     DepthCloudMaker,
     load_calibration,
@@ -119,6 +120,24 @@ class DepthToCloudSummary:
                 f"({self.frames / max(self.wall_s, 1e-9):.1f} frames/s) -> {self.root}")  # fmt: skip
 
 
+def find_calibration(
+    given: str | None, root: Path, sidecar: dict[str, Any], repo_id: str
+) -> tuple[dict[str, CameraCalibration], str]:
+    """The cameras' calibration of the dataset at ``root``: the ``given`` file, else its
+    ``meta/calibration.json``, else the copy in its ``meta/info.json``. Returns (calibration, where from)."""
+    calib_file = Path(given) if given else root / CALIBRATION_FILE
+    if given is not None or calib_file.is_file():
+        return load_calibration(calib_file), str(calib_file)
+    if sidecar.get("calibration"):
+        # meta/calibration.json does not survive lerobot-edit-dataset; the copy in meta/info.json does
+        source = f"{root}/meta/info.json (features.{DATASET_INFO_FEATURE}.info.{DATASET_INFO_KEY})"
+        return parse_calibration(sidecar["calibration"], source), source
+    raise FileNotFoundError(
+        f"{repo_id} has no {CALIBRATION_FILE}: pass the cameras' calibration with --calibration=<file> "
+        "(intrinsics and camera-to-base pose per camera; docs/rgbd.md)"
+    )
+
+
 def convert(cfg: DepthToCloudConfig) -> DepthToCloudSummary:
     """Write the point-cloud copy of ``cfg.repo_id`` (see the module docstring)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -132,19 +151,7 @@ def convert(cfg: DepthToCloudConfig) -> DepthToCloudSummary:
     src_root = Path(src.root)
     features = src.meta.features
     sidecar = dataset_info(features, src_root)
-    calib_file = Path(cfg.calibration) if cfg.calibration else src_root / CALIBRATION_FILE
-    calib_source = str(calib_file)
-    if cfg.calibration is not None or calib_file.is_file():
-        calibration = load_calibration(calib_file)
-    elif sidecar.get("calibration"):
-        # meta/calibration.json does not survive lerobot-edit-dataset; the copy in meta/info.json does
-        calib_source = f"{src_root}/meta/info.json (features.{DATASET_INFO_FEATURE}.info.{DATASET_INFO_KEY})"
-        calibration = parse_calibration(sidecar["calibration"], calib_source)
-    else:
-        raise FileNotFoundError(
-            f"{cfg.repo_id} has no {CALIBRATION_FILE}: pass the cameras' calibration with --calibration=<file> "
-            "(intrinsics and camera-to-base pose per depth camera; docs/rgbd.md)"
-        )
+    calibration, calib_source = find_calibration(cfg.calibration, src_root, sidecar, cfg.repo_id)
     depth_keys = {name: f"observation.images.{name}{DEPTH_SUFFIX}" for name in calibration}
     unknown = [f"{name} ({key})" for name, key in depth_keys.items() if key not in features]
     if unknown:

@@ -34,7 +34,6 @@ Getting the real datasets needs internet, once::
         --dataset.repo_id=local/adroit_door --dataset.root=data/adroit_door --dataset.image_mode=none
 """
 
-
 from __future__ import annotations
 
 import time

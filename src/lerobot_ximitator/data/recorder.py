@@ -39,6 +39,7 @@ from ``lerobot-ximitator-convert-minari``.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,8 +55,9 @@ from lerobot_ximitator.data.writer import (
     resolve_root,
 )
 from lerobot_ximitator.envs.families import env_family
+from lerobot_ximitator.envs.stickers import StickerConfig, StickerPainter
 from lerobot_ximitator.envs.x_robotics_config import AdroitObservationConfig, FetchObservationConfig
-from lerobot_ximitator.features import CALIBRATION_FILE
+from lerobot_ximitator.features import CALIBRATION_FILE, MARKERS_FILE, OBJECTS_FILE
 from lerobot_ximitator.observation.config import ObservationConfig
 
 
@@ -84,6 +86,9 @@ class RecordConfig:
         private: create the Hub repo private.
         overwrite: replace a non-empty ``--dataset.root``.
         progress: show a tqdm progress bar.
+        sticker: glue an ArUco marker on each target object, drawn into the depth camera's images, and
+            write ``meta/markers.json`` and the objects' meshes (for measuring ``lerobot-ximitator-label-poses``
+            against the true poses; :mod:`lerobot_ximitator.envs.stickers`). Needs ``--obs.depth=true``.
     """
 
     env: str = "metaworld"
@@ -99,9 +104,14 @@ class RecordConfig:
     private: bool = False
     overwrite: bool = False
     progress: bool = True
+    sticker: StickerConfig = field(default_factory=StickerConfig)
 
     def __post_init__(self) -> None:
         env_family(self.env)  # raises for an unknown env
+        if self.sticker.enabled and not self.obs.depth:
+            raise ValueError(
+                "--sticker.enabled=true draws markers for the depth camera: add --obs.depth=true"
+            )
         if self.obs.env_family != self.env:
             raise ValueError(
                 f"The observation settings are for {self.obs.env_family} (state {self.obs.state!r}), but "
@@ -187,12 +197,19 @@ class RecordSummary:
 
 
 def run_expert_episode(
-    env: Any, policy: Any, seed: int, steps_after_success: int, with_image: bool = True
+    env: Any,
+    policy: Any,
+    seed: int,
+    steps_after_success: int,
+    with_image: bool = True,
+    paint: Callable[[Any, dict, dict], dict] | None = None,
 ) -> tuple[bool, list[dict]]:
     """One scripted-expert attempt in an eval env (``terminate_on_success=False``), any family.
 
     Returns ``(success, frames)``; each frame holds the observation before its action, the action
     actually sent (clipped to [-1, 1], float32 (A,)), the object pose, and the task description.
+    ``paint(env, obs, info)`` returns the observation as it is written (the stickers); the policy
+    acts on the raw state either way.
     """
     obs, info = env.reset(seed=seed)
     if hasattr(policy, "reset"):
@@ -204,7 +221,8 @@ def run_expert_episode(
     cap = env._max_episode_steps
     for t in range(cap):
         action = np.clip(np.asarray(policy.get_action(env.raw_obs), dtype=np.float32), -1.0, 1.0)
-        frames.append(dataset_frame(obs, info["object_pose"], action, env.task_description, with_image))
+        written = paint(env, obs, info) if paint is not None else obs
+        frames.append(dataset_frame(written, info["object_pose"], action, env.task_description, with_image))
         obs, _, _, truncated, info = env.step(action)
         if success_at is None and info["is_success"]:
             success_at = t
@@ -248,6 +266,17 @@ def record(cfg: RecordConfig) -> RecordSummary:
     t_start = time.perf_counter()
     features = dataset_features(cfg.obs, cfg.dataset.image_mode, n_objects, actions[tasks[0]])
     calibration: dict[str, Any] | None = None  # obs.depth: the depth camera as a calibration file holds it
+    if cfg.sticker.enabled and len(tasks) > 1:
+        raise ValueError(
+            f"--sticker.enabled: record one task per dataset (the markers sit on its objects), got {tasks}"
+        )
+    painters: list[StickerPainter] = []
+
+    def paint(env: Any, obs: dict, info: dict) -> dict:
+        if not painters:  # made at the first reset: the face that looks at the camera then
+            painters.append(StickerPainter(env, cfg.sticker))
+        return painters[0].paint(obs, info["object_pose"])
+
     writer = DatasetWriter(root, cfg.dataset, family.fps, features, family.robot_type, cfg.overwrite)
     with writer:
         bar = tqdm(total=cfg.num_episodes * len(tasks), desc="episodes", unit="ep", disable=not cfg.progress)
@@ -259,8 +288,9 @@ def record(cfg: RecordConfig) -> RecordSummary:
                         break
                     seed = cfg.seed + attempt
                     ok, frames = run_expert_episode(
-                        env, experts[task], seed, cfg.steps_after_success, with_image
-                    )
+                        env, experts[task], seed, cfg.steps_after_success, with_image,
+                        paint if cfg.sticker.enabled else None,
+                    )  # fmt: skip
                     if not ok:
                         rejected[task] += 1
                         bar.set_postfix(task=task, rejected=sum(rejected.values()))
@@ -311,6 +341,9 @@ def record(cfg: RecordConfig) -> RecordSummary:
         if calibration is not None:  # the camera's intrinsics and pose, for lerobot-ximitator-depth-to-cloud
             sidecar["calibration"] = calibration
             extra[CALIBRATION_FILE] = calibration
+        if painters:  # the marker and mesh files a person labelling a real recording would write
+            extra[MARKERS_FILE] = painters[0].markers_file()
+            extra[OBJECTS_FILE] = painters[0].write_meshes(writer.tmp)
         writer.commit(sidecar, extra)
     summary = RecordSummary(
         root, kept, rejected, writer.frames, time.perf_counter() - t_start, recovered=writer.recovered

@@ -83,5 +83,7 @@ class PointCloudEnvConfigMixin:
             # lerobot-eval names a non-image env key observation.<key>; datasets and robots name a depth
             # camera observation.images.<camera>_depth: rename, so a policy sees the robot's key.
             depth = f"{self.obs.camera_name}_depth"
-            steps.append(RenameObservationsProcessorStep(rename_map={f"observation.{depth}": f"{OBS_IMAGES}.{depth}"}))
+            steps.append(
+                RenameObservationsProcessorStep(rename_map={f"observation.{depth}": f"{OBS_IMAGES}.{depth}"})
+            )
         return PolicyProcessorPipeline(steps=steps), PolicyProcessorPipeline(steps=[])

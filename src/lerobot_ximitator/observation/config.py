@@ -156,7 +156,9 @@ class ObservationConfig:
                 setattr(self, name, list(value))
         self.cameras = _camera_list(self.cameras)
         if self.depth and self.cameras == []:
-            self.cameras = [self.camera_name]  # the colour image registered to the depth, named as LeRobot does
+            self.cameras = [
+                self.camera_name
+            ]  # the colour image registered to the depth, named as LeRobot does
         self.validate()
 
     def validate(self) -> None:

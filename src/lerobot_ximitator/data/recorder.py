@@ -274,7 +274,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
 
     def paint(env: Any, obs: dict, info: dict) -> dict:
         if not painters:  # made at the first reset: the face that looks at the camera then
-            painters.append(StickerPainter(env, cfg.sticker))
+            painters.append(StickerPainter(env, cfg.sticker, obs))
         return painters[0].paint(obs, info["object_pose"])
 
     writer = DatasetWriter(root, cfg.dataset, family.fps, features, family.robot_type, cfg.overwrite)

@@ -12,7 +12,8 @@ recording would write by hand:
   own frame (metres), the file ``--objects=`` reads for depth tracking.
 
 The sticker goes on the largest visible geom of the object's body, on the face of that geom's bounding
-box that faces the camera most squarely at the first reset, as large as ``size_m`` or as the face allows.
+box that the camera sees and that faces it most squarely at the first reset, as large as ``size_m`` or
+as the face allows.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from lerobot_ximitator.observation.camera import Intrinsics
+from lerobot_ximitator.observation.depth import CameraCalibration
 from lerobot_ximitator.observation.sticker import draw_sticker, marker_image, sticker_side_m
 from lerobot_ximitator.pose import pose9d_to_matrix_np
 
@@ -102,9 +105,23 @@ def body_mesh(model: Any, body: int):
 
 
 def sticker_placement(
-    model: Any, body: int, body_to_world: np.ndarray, camera_pos: np.ndarray, size_m: float, dictionary: str
+    model: Any,
+    data: Any,
+    body: int,
+    body_to_world: np.ndarray,
+    camera: CameraCalibration,
+    depth_m: np.ndarray,
+    size_m: float,
+    dictionary: str,
 ) -> tuple[np.ndarray, float]:
-    """Where the sticker goes on ``body``: (marker_to_body 4x4, marker size in m). See the module doc."""
+    """Where the sticker goes on ``body``: (marker_to_body 4x4, marker size in m). See the module doc.
+
+    Of the faces whose centre the camera sees (the render's depth there is the face's own, so not inside
+    a cabinet or behind the robot), the one that faces the camera most squarely; if none is seen, the
+    most squarely facing one.
+    """
+    camera_to_world = np.asarray(camera.camera_to_base, np.float64)
+    camera_pos = camera_to_world[:3, 3]
     geoms = body_visible_geoms(model, body)
     if not geoms:
         raise ValueError(f"body {model.body(body).name!r} has no visible geom to put a sticker on")
@@ -121,9 +138,10 @@ def sticker_placement(
             face_w = geom_to_world[:3, :3] @ face_g + geom_to_world[:3, 3]
             to_cam = camera_pos - face_w
             facing = float(geom_to_world[:3, :3] @ normal_g @ to_cam) / (np.linalg.norm(to_cam) + 1e-12)
-            if best is None or facing > best[0]:
-                best = (facing, axis, sign, face_g)
-    _, axis, sign, face_g = best
+            seen = _point_seen(face_w, camera_to_world, camera.intrinsics, depth_m)
+            if best is None or (seen, facing) > best[:2]:
+                best = (seen, facing, axis, sign, face_g)
+    _, _, axis, sign, face_g = best
     # marker z = the face's outward normal; marker x along the face's longer in-plane axis
     others = [a for a in range(3) if a != axis]
     long_axis, short_axis = sorted(others, key=lambda a: -half[a])
@@ -134,10 +152,80 @@ def sticker_placement(
     y = np.cross(z, x)
     marker_to_geom = np.eye(4)
     marker_to_geom[:3, :3] = np.stack([x, y, z], axis=1)
-    marker_to_geom[:3, 3] = face_g + 1e-4 * z  # a tenth of a millimetre proud of the face
     fits = 2.0 * half[short_axis] * 0.9  # the whole sticker, margin included, on the face
     size = min(size_m, fits * size_m / sticker_side_m(dictionary, size_m))
+    # Where on the face: the spot nearest its centre where the sticker lies flat on the body's surface
+    # and the camera sees all of it at the first reset (a drawer's handle crosses the middle of its
+    # front), on a 7 x 7 grid of spots. Each of a 9 x 9 grid of the sticker's points is found on the
+    # surface by a ray cast along the face's inward normal (mj_ray): it must hit this body, all at one
+    # depth (within 0.5 mm: flat), and be seen (the render's depth there is its own).
+    side = sticker_side_m(dictionary, size)
+    room = [max(half[a] - side / 2.0, 0.0) for a in (long_axis, short_axis)]
+    spots = sorted(
+        ((i, j) for i in np.linspace(-1, 1, 7) for j in np.linspace(-1, 1, 7)),
+        key=lambda ij: ij[0] ** 2 + ij[1] ** 2,
+    )
+    grid = np.array([(a, b) for a in np.linspace(-1, 1, 9) for b in np.linspace(-1, 1, 9)]) * side / 2.0
+    rot_w, normal_w = geom_to_world[:3, :3], geom_to_world[:3, :3] @ z
+    chosen = None
+    for i, j in spots:
+        centre = face_g + x * i * room[0] + y * j * room[1]
+        depths = []
+        for a, b in grid:
+            start = rot_w @ (centre + x * a + y * b + 0.05 * z) + geom_to_world[:3, 3]
+            dist, hit = _ray_to_body(model, data, start, -normal_w, body)
+            if hit is None or not _point_seen(hit, camera_to_world, camera.intrinsics, depth_m, normal_w):
+                break
+            depths.append(dist)
+        if len(depths) == len(grid) and max(depths) - min(depths) <= 5e-4:
+            chosen = centre - (float(np.mean(depths)) - 0.05) * z  # on the surface itself
+            break
+    if chosen is None:
+        raise ValueError(f"no flat spot of {size * 100:.1f} cm on body {model.body(body).name!r} that the camera "
+                         "sees whole: try a smaller --sticker.size_m or another --obs.camera_name")  # fmt: skip
+    marker_to_geom[:3, 3] = chosen + 1e-4 * z  # a tenth of a millimetre proud of the surface
     return geom_to_body @ marker_to_geom, float(size)
+
+
+def _ray_to_body(
+    model: Any, data: Any, start: np.ndarray, direction: np.ndarray, body: int
+) -> tuple[float, np.ndarray | None]:
+    """The first visible geom a ray meets (``mujoco.mj_ray``): (distance, hit point) if it is ``body``'s."""
+    geom = np.array([-1], np.int32)
+    groups = np.array([1 if g in VISIBLE_GROUPS else 0 for g in range(6)], np.uint8)
+    dist = mujoco.mj_ray(model, data, start, direction, groups, 1, -1, geom)
+    if dist < 0 or geom[0] < 0 or model.geom_bodyid[geom[0]] != body:
+        return float(dist), None
+    return float(dist), start + dist * direction
+
+
+def _point_seen(
+    point: np.ndarray,
+    camera_to_world: np.ndarray,
+    k: Intrinsics,
+    depth_m: np.ndarray,
+    normal: np.ndarray | None = None,
+    tol: float = 0.003,
+) -> bool:
+    """Whether the render shows ``point`` (world): it is in the image, and the surface the pixel shows
+    is the point's own: within ``tol`` of the point along the surface's ``normal`` (a face seen at a
+    slant changes depth by several mm from one pixel to the next), or along the ray without a normal."""
+    cam = np.linalg.inv(camera_to_world) @ np.append(point, 1.0)
+    if cam[2] <= 0:
+        return False
+    u, v = int(round(k.fx * cam[0] / cam[2] + k.cx)), int(round(k.fy * cam[1] / cam[2] + k.cy))
+    if not (0 <= u < k.width and 0 <= v < k.height):
+        return False
+    z = float(depth_m[v, u])
+    if not np.isfinite(z):
+        return False
+    if normal is None:
+        return abs(z - cam[2]) <= tol
+    shown = (
+        camera_to_world[:3, :3] @ np.array([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z])
+        + camera_to_world[:3, 3]
+    )
+    return abs(float(np.asarray(normal) @ (shown - point))) <= tol
 
 
 class StickerPainter:
@@ -150,7 +238,7 @@ class StickerPainter:
         config: the sticker settings.
     """
 
-    def __init__(self, env: Any, config: StickerConfig) -> None:
+    def __init__(self, env: Any, config: StickerConfig, obs: dict[str, Any]) -> None:
         builder = env.builder
         if not builder.config.depth:
             raise ValueError("--sticker.enabled needs an RGB-D recording: add --obs.depth=true")
@@ -160,13 +248,13 @@ class StickerPainter:
         self.intrinsics = calib.intrinsics
         self.camera_to_world = np.asarray(calib.camera_to_base, np.float64)
         model, poses = builder.model, builder.object_pose().reshape(-1, 9)
+        depth = self._depth_m(obs, (calib.height, calib.width))
         self.markers = []
         for k, target in enumerate(builder.targets):
             if target.kind != "body":
                 raise ValueError(f"stickers go on bodies; target {target.spec} is a {target.kind}")
             marker_to_body, size = sticker_placement(
-                model, target.index, pose9d_to_matrix_np(poses[k])[0], self.camera_to_world[:3, 3],
-                config.size_m, config.dictionary,
+                model, builder.data, target.index, pose9d_to_matrix_np(poses[k])[0], calib, depth, config.size_m, config.dictionary,
             )  # fmt: skip
             marker_id = config.first_id + k
             self.markers.append({
@@ -178,8 +266,7 @@ class StickerPainter:
         """The observation with the stickers drawn into ``camera_name``'s colour image (a new dict)."""
         pixels = obs["pixels"]
         image = pixels[self.camera] if isinstance(pixels, dict) else pixels
-        depth = np.asarray(obs[f"{self.camera}_depth"]).reshape(image.shape[:2]).astype(np.float64) * 1e-3
-        depth[depth == 0.0] = np.inf  # no measurement: nothing nearer than the sticker there
+        depth = self._depth_m(obs, image.shape[:2])
         for k, marker in enumerate(self.markers):
             marker_to_world = pose9d_to_matrix_np(object_pose.reshape(-1, 9)[k])[0] @ np.asarray(
                 marker["marker_to_object"]
@@ -188,6 +275,12 @@ class StickerPainter:
                                     marker["image"], marker["side_m"])  # fmt: skip
         pixels = {**pixels, self.camera: image} if isinstance(pixels, dict) else image
         return {**obs, "pixels": pixels}
+
+    def _depth_m(self, obs: dict[str, Any], shape: tuple[int, int]) -> np.ndarray:
+        """The observation's depth (uint16 mm) in metres; inf where there is no measurement (nothing near)."""
+        depth = np.asarray(obs[f"{self.camera}_depth"]).reshape(shape).astype(np.float64) * 1e-3
+        depth[depth == 0.0] = np.inf
+        return depth
 
     def markers_file(self) -> dict[str, Any]:
         """``meta/markers.json``: what ``lerobot-ximitator-label-poses --markers=`` reads."""

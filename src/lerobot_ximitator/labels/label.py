@@ -68,6 +68,8 @@ class LabelPosesConfig:
             frame; episodes it lacks start where their marker is first seen.
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
+        max_marker_offset_m, max_marker_offset_deg: ``track`` with markers: a frame whose tracked pose and
+            marker pose differ by more is flagged (one of the two is wrong).
         max_gap: longest run of frames without a pose that is filled (longer: refused).
         smooth_window: odd number of frames of the SE(3) smoothing (1: none).
         pixel_stride: every k-th depth pixel row and column becomes a scene point (``track``).
@@ -90,6 +92,8 @@ class LabelPosesConfig:
     objects: str | None = None
     initial_poses: str | None = None
     marker_depth: bool = True
+    max_marker_offset_m: float = 0.01
+    max_marker_offset_deg: float = 5.0
     max_gap: int = 5
     smooth_window: int = 1
     pixel_stride: int = 1
@@ -278,12 +282,20 @@ class PoseLabeller:
                 since = t - last_good[k] if last_good[k] >= 0 else 1  # the object moves on while lost
                 # two good frames in a row: also try their motion carried on
                 starts = (predict_pose(before[k], start),) if since == 1 and before[k] is not None else ()
+                if seen[k] is not None:  # and from the marker: a track that slid finds its way back
+                    starts = (*starts, seen[k].pose)
                 pose, q = tracker.step(scene, start, frames_since=since, starts=starts)
                 if not q.ok and seen[k] is not None and previous[k] is not None:
                     pose2, q2 = tracker.step(scene, seen[k].pose, frames_since=1)
                     if q2.ok:
                         pose, q = pose2, q2
                         q.extra["reinitialised_from_marker"] = 1.0
+                if q.ok and seen[k] is not None:  # two estimators: where they disagree, trust neither
+                    off_m, off_deg = (float(v) for v in transform_errors_np(pose, seen[k].pose))
+                    q.extra["marker_offset_mm"] = round(off_m * 1000, 2)
+                    if off_m > cfg.max_marker_offset_m or off_deg > cfg.max_marker_offset_deg:
+                        q.ok, q.reason = False, (f"track and marker differ by {off_m * 1000:.1f} mm / {off_deg:.1f} deg "
+                                                 f"(> {cfg.max_marker_offset_m * 1000:.0f} mm / {cfg.max_marker_offset_deg:.0f} deg)")  # fmt: skip
                 if q.ok:
                     before[k] = previous[k] if last_good[k] == t - 1 else None
                     raw[t, k], good[t, k], previous[k], last_good[k] = pose, True, pose, t
@@ -408,6 +420,9 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
         if measured.any():  # the measured frames only (no interpolated / held ones)
             per_frame = np.concatenate([_errors_per_frame(labels, truth, labeller, e) for e in episodes])
             report["errors_vs_existing_measured"] = _summary_of(per_frame[measured])
+            # what a lost track that went unflagged would show: a measured frame off by over 1 cm / 5 deg
+            bad = measured & ((per_frame[:, 0] > 10.0) | (per_frame[:, 1] > 5.0))
+            report["errors_vs_existing_measured"]["over_1cm_or_5deg"] = int(bad.sum())
     write_json_atomic(report_dir / "report.json", report)
     failed = [e.error for e in episodes if e.error]
     if failed:

@@ -133,7 +133,9 @@ class RatioTable:
     def __init__(self) -> None:
         self.rows: list[tuple[str, ...]] = []
 
-    def add(self, metric: str, base, ours, fmt: str, goal: float | None = None, at_least: bool = False) -> None:
+    def add(
+        self, metric: str, base, ours, fmt: str, goal: float | None = None, at_least: bool = False
+    ) -> None:
         """base, ours: a number, a (median, min) pair, or an object with ``median`` and ``min``.
 
         The verdict compares the ratio of medians ours / base with ``goal``: at most (times, sizes) or,
@@ -150,7 +152,15 @@ class RatioTable:
         goal_text = "(info)" if goal is None else (f">= {goal}x" if at_least else f"<= {goal}x")
         result = "" if goal is None else (verdict_at_least if at_least else verdict)(ratio, goal)
         self.rows.append(
-            (metric, fmt.format(a), fmt.format(b), f"{ratio:.3f}x", f"{b_min / a_min:.3f}x", goal_text, result)
+            (
+                metric,
+                fmt.format(a),
+                fmt.format(b),
+                f"{ratio:.3f}x",
+                f"{b_min / a_min:.3f}x",
+                goal_text,
+                result,
+            )
         )
 
 
@@ -196,7 +206,9 @@ def prepare_eval(policy: torch.nn.Module) -> None:
     interaction = getattr(policy, "interaction", None)
     if interaction is not None:
         n = interaction.config.n_cond_steps
-        interaction.history.append(torch.zeros(1, n, interaction.action_dim), torch.zeros(1, n, interaction.pose_dim))
+        interaction.history.append(
+            torch.zeros(1, n, interaction.action_dim), torch.zeros(1, n, interaction.pose_dim)
+        )
 
 
 def time_to_action(
@@ -279,7 +291,9 @@ def episode_loop(
     ``other_ms`` (median time of every other step: env step, observation, queue pop).
     """
     env = next(iter(env_cfg.create_envs(n_envs=1).values()))[0]
-    stats: dict[str, dict[str, list[float]]] = {n: {"rate": [], "boundary": [], "other": []} for n in policies}
+    stats: dict[str, dict[str, list[float]]] = {
+        n: {"rate": [], "boundary": [], "other": []} for n in policies
+    }
     order = list(policies)
     try:
         for episode in range(episodes):

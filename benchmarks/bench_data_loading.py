@@ -180,7 +180,11 @@ def run_columns(args: argparse.Namespace) -> str:
         f"date:    {datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds')}",
         f"machine: {machine()}",
         f"data:    {EPISODES} episodes x {EPISODE_LENGTH} frames, point cloud ({NUM_POINTS}, 3) stored "
-        + ("flat, (P*3,)" if args.layout == "flat" else "as a (P, 3) array column (recordings before the flat layout)")
+        + (
+            "flat, (P*3,)"
+            if args.layout == "flat"
+            else "as a (P, 3) array column (recordings before the flat layout)"
+        )
         + ", state (4,), object pose (9,), action (4,), float32, no video",
         f"frames loaded per sample: {windows_used}",
         f"readers: fast = {readers['fast']} (make_dataset for x_dp3), lerobot = {readers['lerobot']} "

@@ -312,11 +312,25 @@ def main() -> None:
     tta = {n: (statistics.median(v), min(v)) for n, v in t.items()}
     row("time to action, batch 1 (ms)", tta["act"], tta["x_act"], "{:.1f}", GOALS["time_to_action"])
     row("  x_act with async_pose_branch=false (ms)", tta["act"], tta["x_act_inline"], "{:.1f}")
-    loop = episode_loop(policies, loop_env(), loop_batch, episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED)
+    loop = episode_loop(
+        policies, loop_env(), loop_batch, episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED
+    )
     rate = {n: v["steps_per_s"] for n, v in loop.items()}
-    row(f"episode loop, {LOOP_TASK} (steps/s)", rate["act"], rate["x_act"], "{:.1f}", GOALS["loop_rate"], at_least=True)
+    row(
+        f"episode loop, {LOOP_TASK} (steps/s)",
+        rate["act"],
+        rate["x_act"],
+        "{:.1f}",
+        GOALS["loop_rate"],
+        at_least=True,
+    )
     row("  x_act with async_pose_branch=false (steps/s)", rate["act"], rate["x_act_inline"], "{:.1f}")
-    row("  loop: select_action at a boundary (ms)", loop["act"]["boundary_ms"], loop["x_act"]["boundary_ms"], "{:.1f}")
+    row(
+        "  loop: select_action at a boundary (ms)",
+        loop["act"]["boundary_ms"],
+        loop["x_act"]["boundary_ms"],
+        "{:.1f}",
+    )
     row("  loop: any other step (ms)", loop["act"]["other_ms"], loop["x_act"]["other_ms"], "{:.1f}")
 
     # 4. data loading

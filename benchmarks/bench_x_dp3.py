@@ -158,7 +158,10 @@ def env_frame() -> dict[str, torch.Tensor]:
 
 def loop_env() -> XMetaWorldEnvConfig:
     return XMetaWorldEnvConfig(
-        task=LOOP_TASK, episode_length=1000, terminate_on_success=False, obs=ObservationConfig(num_points=NUM_POINTS)
+        task=LOOP_TASK,
+        episode_length=1000,
+        terminate_on_success=False,
+        obs=ObservationConfig(num_points=NUM_POINTS),
     )
 
 
@@ -275,7 +278,9 @@ def main() -> None:
     for p in (dp3, xdp3):
         prepare_eval(p)
     xdp3.config.interaction.async_pose_branch = False  # the compute of both heads, in sequence
-    xdp3_10 = copy.deepcopy(xdp3)  # same weights and history; the pose head at 10 DDIM steps (the old default)
+    xdp3_10 = copy.deepcopy(
+        xdp3
+    )  # same weights and history; the pose head at 10 DDIM steps (the old default)
     xdp3_10.interaction.pose_head.num_inference_steps = 10
     t = interleaved(
         {
@@ -306,10 +311,22 @@ def main() -> None:
     loop = episode_loop({"dp3": dp3, "x_dp3": xdp3, "x_dp3_inline": inline, "x_dp3_10": xdp3_10}, loop_env(), loop_batch,
                         episodes=reps["loop"][0], steps=reps["loop"][1], seed=SEED)  # fmt: skip
     rate = {n: v["steps_per_s"] for n, v in loop.items()}
-    row(f"episode loop, {LOOP_TASK} (steps/s)", rate["dp3"], rate["x_dp3"], "{:.1f}", GOALS["loop_rate"], at_least=True)
+    row(
+        f"episode loop, {LOOP_TASK} (steps/s)",
+        rate["dp3"],
+        rate["x_dp3"],
+        "{:.1f}",
+        GOALS["loop_rate"],
+        at_least=True,
+    )
     row("  x_dp3 with async_pose_branch=false (steps/s)", rate["dp3"], rate["x_dp3_inline"], "{:.1f}")
     row("  x_dp3, pose head at 10 DDIM steps (steps/s)", rate["dp3"], rate["x_dp3_10"], "{:.1f}")
-    row("  loop: select_action at a boundary (ms)", loop["dp3"]["boundary_ms"], loop["x_dp3"]["boundary_ms"], "{:.1f}")
+    row(
+        "  loop: select_action at a boundary (ms)",
+        loop["dp3"]["boundary_ms"],
+        loop["x_dp3"]["boundary_ms"],
+        "{:.1f}",
+    )
     row("  loop: any other step (ms)", loop["dp3"]["other_ms"], loop["x_dp3"]["other_ms"], "{:.1f}")
 
     # 4. data loading

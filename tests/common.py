@@ -138,7 +138,9 @@ def tiny_rise_settings() -> dict:
         n_heads=4,
         n_encoder_layers=1,
         dim_feedforward=64,
-        action_head=RISEActionHeadConfig(down_dims=(32, 64), diffusion_step_embed_dim=32, num_inference_steps=4),
+        action_head=RISEActionHeadConfig(
+            down_dims=(32, 64), diffusion_step_embed_dim=32, num_inference_steps=4
+        ),
     )
 
 

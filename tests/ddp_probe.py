@@ -25,7 +25,9 @@ original_update_policy = lerobot_train.update_policy
 
 def update_policy(train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs):
     state["indices"] += [int(i) for i in batch["index"].flatten().tolist()]
-    out = original_update_policy(train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs)
+    out = original_update_policy(
+        train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs
+    )
     state["steps"] += 1
     state["policy"] = accelerator.unwrap_model(policy)
     state["rank"] = accelerator.process_index

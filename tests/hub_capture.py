@@ -44,7 +44,9 @@ def install(root: str | Path) -> None:
     root.mkdir(parents=True, exist_ok=True)
 
     def commit(repo_id: str, repo_type: str | None, message: str | None):
-        url = f"https://huggingface.co/{'' if (repo_type or 'model') == 'model' else repo_type + 's/'}{repo_id}"
+        url = (
+            f"https://huggingface.co/{'' if (repo_type or 'model') == 'model' else repo_type + 's/'}{repo_id}"
+        )
         return SimpleNamespace(repo_url=RepoUrl(url), commit_url=url, oid="0" * 40, commit_message=message)
 
     def create_repo(self, repo_id, *, private=None, repo_type=None, exist_ok=False, **kw):
@@ -57,7 +59,9 @@ def install(root: str | Path) -> None:
                       ignore_patterns=None, commit_message=None, **kw):  # fmt: skip
         folder, dest = Path(folder_path), _repo_dir(root, repo_id, repo_type)
         paths = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
-        kept = list(filter_repo_objects(paths, allow_patterns=allow_patterns, ignore_patterns=ignore_patterns))
+        kept = list(
+            filter_repo_objects(paths, allow_patterns=allow_patterns, ignore_patterns=ignore_patterns)
+        )
         for rel in kept:
             (dest / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(folder / rel, dest / rel)
@@ -65,13 +69,17 @@ def install(root: str | Path) -> None:
              message=commit_message)  # fmt: skip
         return commit(repo_id, repo_type, commit_message)
 
-    def upload_file(self, *, path_or_fileobj, path_in_repo, repo_id, repo_type=None, commit_message=None, **kw):
+    def upload_file(
+        self, *, path_or_fileobj, path_in_repo, repo_id, repo_type=None, commit_message=None, **kw
+    ):
         dest = _repo_dir(root, repo_id, repo_type) / path_in_repo
         dest.parent.mkdir(parents=True, exist_ok=True)
         if isinstance(path_or_fileobj, str | Path):
             shutil.copy2(path_or_fileobj, dest)
         else:
-            dest.write_bytes(path_or_fileobj if isinstance(path_or_fileobj, bytes) else path_or_fileobj.read())
+            dest.write_bytes(
+                path_or_fileobj if isinstance(path_or_fileobj, bytes) else path_or_fileobj.read()
+            )
         _log(root, call="upload_file", repo_id=repo_id, repo_type=repo_type or "model", file=path_in_repo)
         return commit(repo_id, repo_type, commit_message).commit_url
 

@@ -59,7 +59,9 @@ def test_two_processes_train_as_one(policy_type, reach_cameras, tmp_path):
     ends = [int(e) for e in episodes["dataset_to_index"]]
     drop = config.get("drop_n_last_frames") or 0
     dropped = {i for end in ends for i in range(end - drop, end)}
-    assert (first | second) and not (first | second) & dropped, f"samples from the last {drop} frames of an episode"
+    assert (first | second) and not (first | second) & dropped, (
+        f"samples from the last {drop} frames of an episode"
+    )
 
     # identical weights on both ranks (DDP), the EMA stepped once per optimiser step and identical too
     raw = {k: v for k, v in weights[0].items() if k.startswith("raw.")}
@@ -67,13 +69,13 @@ def test_two_processes_train_as_one(policy_type, reach_cameras, tmp_path):
     saved = load_file(str(ckpt / "model.safetensors"))
     if config.get("use_ema"):
         assert [r["ema_steps"] for r in ranks] == [STEPS, STEPS]
-        ema = {k[len("ema."):]: v for k, v in weights[0].items() if k.startswith("ema.")}
+        ema = {k[len("ema.") :]: v for k, v in weights[0].items() if k.startswith("ema.")}
         assert all(torch.equal(v, weights[1][f"ema.{k}"]) for k, v in ema.items())
         assert any(not torch.equal(v, weights[0][f"raw.{k}"]) for k, v in ema.items())  # not the raw weights
         expected = ema
     else:
         assert [r["ema_steps"] for r in ranks] == [None, None]
-        expected = {k[len("raw."):]: v for k, v in raw.items()}
+        expected = {k[len("raw.") :]: v for k, v in raw.items()}
     # the checkpoint (the main process's) holds exactly those weights
     assert set(expected) <= set(saved), sorted(set(expected) - set(saved))[:5]
     assert all(torch.equal(saved[k], v) for k, v in expected.items())

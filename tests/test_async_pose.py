@@ -137,7 +137,9 @@ def test_a_pose_job_still_running_at_the_chunk_boundary_gives_the_inline_results
         assert torch.equal(got[t], want[t]), f"action at step {t}"
     assert torch.equal(background.current_pose, inline.current_pose)
     for name in ("actions", "poses", "num_filled"):
-        assert torch.equal(getattr(background.interaction.history, name), getattr(inline.interaction.history, name))
+        assert torch.equal(
+            getattr(background.interaction.history, name), getattr(inline.interaction.history, name)
+        )
     # the control: at the boundary the past matters (a call that did not wait would act differently)
     assert not torch.equal(want[boundary], _first_chunk_without_past(inline, obs_fn, boundary))
 

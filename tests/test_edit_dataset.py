@@ -34,7 +34,9 @@ TRAIN_ARGS = ["--policy.type=x_dp3", "--steps=2", "--batch_size=4", "--save_freq
 def run(args: list[str], ok: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=900)
     if ok:
-        assert proc.returncode == 0, f"{args[0]} {args[1:4]} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        assert proc.returncode == 0, (
+            f"{args[0]} {args[1:4]} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        )
     return proc
 
 
@@ -69,13 +71,23 @@ def in_place_copy(src: Path, dst: Path) -> Path:
 def edited(tmp_path_factory) -> dict:
     """The recordings, and every lerobot-edit-dataset operation applied to them: ``{name: root}``."""
     tmp = tmp_path_factory.mktemp("edit")
-    src = record(tmp / "src", "local/src", 3, "--dataset.image_mode=video", "--obs.cameras=[corner2,gripperPOV]")
+    src = record(
+        tmp / "src", "local/src", 3, "--dataset.image_mode=video", "--obs.cameras=[corner2,gripperPOV]"
+    )
     png = record(tmp / "png", "local/png", 2, "--dataset.image_mode=image", "--obs.cameras=[corner2]")
     out = {"source": src}
 
-    edit("local/src", src, "delete_episodes", "--operation.episode_indices=[1]", new=("local/del", tmp / "del"))
+    edit(
+        "local/src", src, "delete_episodes", "--operation.episode_indices=[1]", new=("local/del", tmp / "del")
+    )
     out["delete_episodes"] = tmp / "del"
-    edit("local/src", src, "split", '--operation.splits={"train": 0.67, "val": 0.33}', new=("local/split", tmp / "split"))
+    edit(
+        "local/src",
+        src,
+        "split",
+        '--operation.splits={"train": 0.67, "val": 0.33}',
+        new=("local/split", tmp / "split"),
+    )
     out["split"] = tmp / "split" / "train"
     run([BIN / "lerobot-edit-dataset", "--repo_id=local/merged", "--new_repo_id=local/merged",
          f"--new_root={tmp / 'merged'}", "--operation.type=merge", "--operation.repo_ids=[local/src,local/del]",
@@ -87,7 +99,13 @@ def edited(tmp_path_factory) -> dict:
     root = in_place_copy(src, tmp / "tasks")
     edit("local/src", root, "modify_tasks", "--operation.new_task=reach the red goal")
     out["modify_tasks"] = root
-    edit("local/png", png, "convert_image_to_video", "--operation.num_workers=1", new=("local/video", tmp / "video"))
+    edit(
+        "local/png",
+        png,
+        "convert_image_to_video",
+        "--operation.num_workers=1",
+        new=("local/video", tmp / "video"),
+    )
     out["convert_image_to_video"] = tmp / "video"
     root = in_place_copy(src, tmp / "stats")
     edit("local/src", root, "recompute_stats", "--operation.overwrite=true")
@@ -100,7 +118,13 @@ def edited(tmp_path_factory) -> dict:
     # RGB-D: edit the depth recording, then make its clouds; meta/calibration.json does not survive the
     # edit, the calibration in meta/info.json does
     rgbd = record(tmp / "rgbd", "local/rgbd", 2, "--obs.depth=true")
-    edit("local/rgbd", rgbd, "delete_episodes", "--operation.episode_indices=[0]", new=("local/rgbd1", tmp / "rgbd1"))
+    edit(
+        "local/rgbd",
+        rgbd,
+        "delete_episodes",
+        "--operation.episode_indices=[0]",
+        new=("local/rgbd1", tmp / "rgbd1"),
+    )
     assert not (tmp / "rgbd1" / CALIBRATION_FILE).exists()
     run([BIN / "lerobot-ximitator-depth-to-cloud", "--repo_id=local/rgbd1", f"--root={tmp / 'rgbd1'}",
          "--output.repo_id=local/depth_cloud", f"--output.root={tmp / 'depth_cloud'}", "--progress=false"])  # fmt: skip
@@ -112,7 +136,9 @@ def edited(tmp_path_factory) -> dict:
     from lerobot_ximitator.data.object_pose import add_object_pose
 
     plain = make_tiny_dataset(tmp / "plain", num_episodes=3, episode_length=12, with_pose=False)
-    poses = make_tiny_dataset(tmp / "plain_ref", num_episodes=3, episode_length=12).hf_dataset.with_format("numpy")
+    poses = make_tiny_dataset(tmp / "plain_ref", num_episodes=3, episode_length=12).hf_dataset.with_format(
+        "numpy"
+    )
     add_object_pose(plain, poses["observation.object_pose"], output_dir=tmp / "posed", repo_id="local/tiny")
     edit("local/tiny", tmp / "posed", "delete_episodes", "--operation.episode_indices=[2]",
          new=("local/posed_del", tmp / "posed_del"))  # fmt: skip
@@ -192,7 +218,10 @@ def test_an_edited_rgbd_recording_still_makes_its_clouds_and_trains(edited, trai
     root = edited["depth_to_cloud"]
     assert info_json(root)["total_episodes"] == 1
     depth_cloud = carried(root)["depth_cloud"]
-    assert depth_cloud["calibration"]["cameras"]["corner2"] == carried(edited["tmp"] / "rgbd")["calibration"]["cameras"]["corner2"]
+    assert (
+        depth_cloud["calibration"]["cameras"]["corner2"]
+        == carried(edited["tmp"] / "rgbd")["calibration"]["cameras"]["corner2"]
+    )
     config = json.loads((checkpoint(trained, "depth_to_cloud") / "config.json").read_text())
     assert config["depth_cloud"] == depth_cloud and config["input_features"][POINT_CLOUD]["shape"] == [64, 3]
 
@@ -211,7 +240,10 @@ def test_the_policy_trained_on_a_merge_evaluates_and_its_settings_check_still_bi
     common = [BIN / "lerobot-eval", f"--policy.path={checkpoint(trained, 'merge')}", "--eval.n_episodes=1",
               "--eval.batch_size=1", "--policy.device=cpu"]  # fmt: skip
     run([*common, *env, f"--output_dir={edited['tmp'] / 'eval'}"])
-    wrong = run([*common, *env, "--env.obs.crop_max=[0.5,1.0,0.6]", f"--output_dir={edited['tmp'] / 'eval2'}"], ok=False)
+    wrong = run(
+        [*common, *env, "--env.obs.crop_max=[0.5,1.0,0.6]", f"--output_dir={edited['tmp'] / 'eval2'}"],
+        ok=False,
+    )
     assert wrong.returncode != 0 and "crop_max: trained with" in wrong.stdout + wrong.stderr
 
 

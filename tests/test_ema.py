@@ -168,7 +168,9 @@ def test_lerobot_train_resume_continues_the_ema_exactly(tmp_path):
     assert moved > 1e-4, f"the resumed step moved no raw weight by more than {moved}: the test could not fail"
     expected = _continued(ema3, raw4, step3)
     for key in ema4:
-        assert torch.allclose(ema4[key], expected[key], rtol=0, atol=1e-7), f"EMA {key} did not continue exactly"
+        assert torch.allclose(ema4[key], expected[key], rtol=0, atol=1e-7), (
+            f"EMA {key} did not continue exactly"
+        )
     # the EMA in model.safetensors is that EMA
     saved = load_file(str(split / "checkpoints" / "000004" / "pretrained_model" / "model.safetensors"))
     assert set(saved) == set(ema4) and all(torch.equal(saved[k], ema4[k]) for k in ema4)

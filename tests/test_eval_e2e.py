@@ -16,7 +16,12 @@ from test_train_e2e import tiny_train_args
 from lerobot_ximitator.features import DATASET_SIDECAR
 
 BIN = Path(sys.executable).parent
-ENV_ARGS = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=24", "--env.obs.num_points=64"]
+ENV_ARGS = [
+    "--env.type=x_metaworld",
+    "--env.task=reach-v3",
+    "--env.episode_length=24",
+    "--env.obs.num_points=64",
+]
 
 
 def run(args: list[str], timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
@@ -80,7 +85,9 @@ def test_pose_diagnostics_run_every_episode_when_episodes_exceed_the_batch(check
     assert [ep["seed"] for ep in episodes] == [5, 6, 7]
     assert len({tuple(ep["true"][0][:3]) for ep in episodes}) == 3  # three different initial goal positions
     for ep in episodes:
-        assert ep["steps"] == len(ep["trans_cm"]) == len(ep["rot_deg"]) == len(ep["true"]) == len(ep["pred"]) > 1
+        assert (
+            ep["steps"] == len(ep["trans_cm"]) == len(ep["rot_deg"]) == len(ep["true"]) == len(ep["pred"]) > 1
+        )
         assert all(v >= 0 for step in ep["trans_cm"] for v in step)
     assert result["summary"]["n_episodes"] == 3
     assert (out / "pose_errors.png").exists() and (out / "pose_trajectories.png").exists()
@@ -120,7 +127,9 @@ def test_eval_with_other_observation_settings_is_a_clear_error_unless_overridden
 
 @pytest.mark.slow
 @pytest.mark.parametrize("oracle", ["gt", "gt_noise"])
-def test_pose_diagnostics_with_the_oracle_report_success_next_to_the_pose_errors(checkpoint, tmp_path, oracle):
+def test_pose_diagnostics_with_the_oracle_report_success_next_to_the_pose_errors(
+    checkpoint, tmp_path, oracle
+):
     out = tmp_path / "oracle"
     run([str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *ENV_ARGS,
          "--eval.n_episodes=2", "--eval.batch_size=2", "--seed=5", f"--oracle={oracle}", f"--output_dir={out}"])  # fmt: skip
@@ -131,7 +140,10 @@ def test_pose_diagnostics_with_the_oracle_report_success_next_to_the_pose_errors
     # the success next to the errors is the episodes' own, and the error is the mean of their means
     assert summary["success_rate"] == sum(e["success"] for e in episodes) / 2
     per_episode = [np.mean(e["trans_cm"]) for e in episodes]
-    assert summary["mean_translation_error_cm"] == pytest.approx(np.mean(per_episode), rel=1e-6) and per_episode[0] > 0
+    assert (
+        summary["mean_translation_error_cm"] == pytest.approx(np.mean(per_episode), rel=1e-6)
+        and per_episode[0] > 0
+    )
 
 
 @pytest.mark.slow

@@ -27,7 +27,12 @@ def run_example(name: str, *args: str) -> str:
 
 def test_the_examples_are_the_ones_the_readme_lists():
     names = sorted(p.name for p in EXAMPLES.glob("*.py"))
-    assert names == ["01_record_train_eval.py", "02_add_poses_and_train.py", "03_custom_loop.py", "04_push_to_hub.py"]
+    assert names == [
+        "01_record_train_eval.py",
+        "02_add_poses_and_train.py",
+        "03_custom_loop.py",
+        "04_push_to_hub.py",
+    ]
     readme = (EXAMPLES.parent / "README.md").read_text()
     assert all(f"examples/{n}" in readme for n in names)
 
@@ -52,9 +57,16 @@ def test_02_adds_poses_and_trains(tmp_path):
     run_example("02_add_poses_and_train.py", f"--out={tmp_path}", "--tiny")
     info = json.loads((tmp_path / "mine_pose" / "meta" / "info.json").read_text())
     assert info["features"]["observation.object_pose"]["shape"] == [9]
-    assert "observation.object_pose" not in json.loads((tmp_path / "mine" / "meta" / "info.json").read_text())["features"]
-    config = json.loads((tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
-    assert config["type"] == "x_dp3" and config["pose_feature"]["shape"] == [9]  # trained with the added poses
+    assert (
+        "observation.object_pose"
+        not in json.loads((tmp_path / "mine" / "meta" / "info.json").read_text())["features"]
+    )
+    config = json.loads(
+        (tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text()
+    )
+    assert config["type"] == "x_dp3" and config["pose_feature"]["shape"] == [
+        9
+    ]  # trained with the added poses
 
 
 @pytest.mark.slow

@@ -65,7 +65,9 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
     reference = tmp_path / "reference"  # never killed: checkpoints at steps 2, 4, 6
     _run(tiny_train_args(root, reference, "x_dp3", steps=STEPS)[1:] + EXTRA)
     # kill at a uniform moment of the reference's span between its first and last checkpoints
-    marks = [(reference / "checkpoints" / f"{s:06d}" / "pretrained_model").stat().st_mtime for s in (2, STEPS)]
+    marks = [
+        (reference / "checkpoints" / f"{s:06d}" / "pretrained_model").stat().st_mtime for s in (2, STEPS)
+    ]
     span = marks[1] - marks[0]
     rng = random.Random(0)
     resumed_steps = []
@@ -93,7 +95,9 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
         assert got.keys() == want.keys()
         different = [k for k in want if not torch.equal(got[k], want[k])]
         assert not different, f"killed {delay:.2f} s after checkpoint 2, resumed from {step}: {different[:5]}"
-        assert int(got["training_state/ema_state.safetensors:ema_step"]) == STEPS  # the EMA ran on, not restarted
+        assert (
+            int(got["training_state/ema_state.safetensors:ema_step"]) == STEPS
+        )  # the EMA ran on, not restarted
     assert resumed_steps, "every trial finished before its kill: nothing was tested"
 
     # the control: the same comparison tells a resume that lost the optimiser's moments from a clean one

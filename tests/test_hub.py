@@ -75,7 +75,9 @@ def test_lerobot_train_pushes_what_from_pretrained_needs_and_our_card(pushed):
     assert "| Training steps | 2 |" in card and "tester/reach" in card
     # the evaluation command rebuilds the recording's observations (64 points, not the preset's 512)
     assert f"--policy.path={REPO}" in card
-    assert "--env.type=x_metaworld --env.task=reach-v3 --env.obs.preset=default --env.obs.num_points=64" in card
+    assert (
+        "--env.type=x_metaworld --env.task=reach-v3 --env.obs.preset=default --env.obs.num_points=64" in card
+    )
     assert "No evaluation results were attached" in card
     assert "lerobot-rollout" not in card  # LeRobot's real-robot instructions do not apply
 
@@ -172,7 +174,9 @@ def test_push_refuses_what_is_not_a_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="<user>/<name>"):
         push_checkpoint(PushConfig(checkpoint=str(tmp_path), repo_id="noslash"))
     with pytest.raises(FileNotFoundError, match="eval_info"):
-        push_checkpoint(PushConfig(checkpoint=str(tmp_path), repo_id="a/b", eval_info=str(tmp_path / "x.json")))
+        push_checkpoint(
+            PushConfig(checkpoint=str(tmp_path), repo_id="a/b", eval_info=str(tmp_path / "x.json"))
+        )
 
 
 @pytest.mark.parametrize("kind", ["dp3", "x_dp3", "rise", "x_rise", "x_act"])
@@ -188,7 +192,10 @@ def test_every_policy_type_gets_a_card_that_names_its_method(kind):
     base = {"dp3": "DP3", "x_dp3": "DP3", "rise": "RISE", "x_rise": "RISE", "x_act": "ACT"}[kind]
     assert f"# Model Card for {kind}" in card and f"[{base}" in card
     if kind.startswith("x_"):
-        assert "no pose estimator runs at inference" in card and "| `interaction.mode` | `bidirectional` |" in card
+        assert (
+            "no pose estimator runs at inference" in card
+            and "| `interaction.mode` | `bidirectional` |" in card
+        )
     else:
         assert f"base policy of X-Imitator's `x_{kind}`" in card and "interaction." not in card
 
@@ -225,9 +232,15 @@ def test_the_card_eval_flags_rebuild_the_recording_observations():
 
     recorded = ObservationConfig(num_points=64, crop_max=[0.5, 1.0, 0.4]).to_dict()
     flags = env_obs_flags({"obs_preset": "default", "obs": recorded})
-    assert flags == ["--env.obs.preset=default", "--env.obs.num_points=64", "--env.obs.crop_max=[0.5,1.0,0.4]"]
+    assert flags == [
+        "--env.obs.preset=default",
+        "--env.obs.num_points=64",
+        "--env.obs.crop_max=[0.5,1.0,0.4]",
+    ]
     # the flags, parsed back, give the recorded settings exactly (what the policy checks at evaluation)
     values = {f.split("=", 1)[0].removeprefix("--env.obs."): f.split("=", 1)[1] for f in flags[1:]}
     rebuilt = ObservationConfig(num_points=int(values["num_points"]), crop_max=json.loads(values["crop_max"]))
     assert rebuilt.to_dict() == recorded
-    assert env_obs_flags({"obs_preset": "dp3", "obs": ObservationConfig(preset="dp3").to_dict()}) == ["--env.obs.preset=dp3"]
+    assert env_obs_flags({"obs_preset": "dp3", "obs": ObservationConfig(preset="dp3").to_dict()}) == [
+        "--env.obs.preset=dp3"
+    ]

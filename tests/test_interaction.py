@@ -83,9 +83,13 @@ def test_trailing_spacing_starts_every_sampler_from_the_last_training_timestep()
 
     seen = []
     for spacing, steps in (("trailing", 1), ("trailing", 2), ("leading", 1)):
-        head = DiffusionChunkHead(9, 16, 8, PoseHeadConfig(num_inference_steps=steps, timestep_spacing=spacing))
+        head = DiffusionChunkHead(
+            9, 16, 8, PoseHeadConfig(num_inference_steps=steps, timestep_spacing=spacing)
+        )
         real = head.unet.forward
-        head.unet.forward = lambda x, t, global_cond, real=real: seen.append(t.tolist()) or real(x, t, global_cond)
+        head.unet.forward = lambda x, t, global_cond, real=real: (
+            seen.append(t.tolist()) or real(x, t, global_cond)
+        )
         head.sample(torch.zeros(2, 8))
     assert seen == [[99, 99], [99, 99], [49, 49], [0, 0]]
 
@@ -153,7 +157,9 @@ def test_readout_query_options_add_to_or_rescale_to_the_learned_query():
     assert torch.equal(out[2], context.base[2])  # no past: the base readout, as with "replace"
     rescaled.action_condition(context, past_poses, has_past)
     assert torch.allclose(seen[-1].norm(dim=-1), context.query.norm(dim=-1))  # the learned query's norm
-    assert torch.allclose(torch.nn.functional.cosine_similarity(seen[-1], phi, dim=-1), torch.ones(3))  # phi's direction
+    assert torch.allclose(
+        torch.nn.functional.cosine_similarity(seen[-1], phi, dim=-1), torch.ones(3)
+    )  # phi's direction
     replace.action_condition(context, past_poses, has_past)
     assert torch.equal(seen[-1], phi)
     with pytest.raises(ValueError, match="readout_query must be one of"):

@@ -157,7 +157,9 @@ def test_dataset_without_states_replays_its_actions_from_the_seeds(minari_home, 
     episode = next(minari.load_dataset("test/door/seeds-v0").iterate_episodes([1]))
     obs, _ = env.reset(seed=21)
     for t in range(STEPS):
-        np.testing.assert_array_equal(got["observation.point_cloud"][STEPS + t], obs["point_cloud"].reshape(-1))  # stored flat
+        np.testing.assert_array_equal(
+            got["observation.point_cloud"][STEPS + t], obs["point_cloud"].reshape(-1)
+        )  # stored flat
         obs, *_ = env.step(episode.actions[t])
     env.close()
 
@@ -227,7 +229,9 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     assert proc.returncode == 0, proc.stderr[-4000:]
     ckpt = train / "checkpoints" / "last" / "pretrained_model"
     saved = json.loads((ckpt / "config.json").read_text())["observation_settings"]
-    assert saved["num_points"] == 64 and saved["state"] == "adroit_hand"  # carried through the edit: checked below
+    assert (
+        saved["num_points"] == 64 and saved["state"] == "adroit_hand"
+    )  # carried through the edit: checked below
     out = tmp_path / "eval"
     proc = subprocess.run(
         [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=x_adroit",

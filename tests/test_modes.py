@@ -44,8 +44,12 @@ DIFFUSION_ONLY = {"uni_aux", "mba_cascade"}  # x_act (ACT's L1 head) refuses the
 
 def build(policy_type: str, mode: str, **inter):
     if policy_type == "x_dp3":
-        policy = make_policy("x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter))
-        return policy, lambda b: {k: v[:, None].repeat(1, 2, *[1] * (v.dim() - 1)) for k, v in env_obs(b).items()}
+        policy = make_policy(
+            "x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter)
+        )
+        return policy, lambda b: {
+            k: v[:, None].repeat(1, 2, *[1] * (v.dim() - 1)) for k, v in env_obs(b).items()
+        }
     if policy_type == "x_act":
         cfg = InteractionConfig(fusion="concat", n_cond_steps=4, mode=mode, pose_head=small_head(), **inter)
         return make_x_act(interaction=cfg), x_act_env_obs
@@ -62,7 +66,12 @@ def test_the_mode_table_covers_every_mode():
 
 
 def cases():
-    return [(p, m) for p in ("x_dp3", "x_act", "x_rise") for m in sorted(MODES) if p != "x_act" or m not in DIFFUSION_ONLY]
+    return [
+        (p, m)
+        for p in ("x_dp3", "x_act", "x_rise")
+        for m in sorted(MODES)
+        if p != "x_act" or m not in DIFFUSION_ONLY
+    ]
 
 
 @pytest.mark.parametrize(("policy_type", "mode"), cases())
@@ -141,14 +150,18 @@ def test_uni_aux_is_one_head_over_actions_and_poses(policy_type):
     assert policy.action_head.dim == inter.action_dim + inter.pose_dim
     loss, info = policy.forward(batch_for(policy))
     d_a, d_p = inter.action_dim, inter.pose_dim
-    assert loss.item() == pytest.approx((d_a * info["loss_action"] + d_p * info["loss_pose"]) / (d_a + d_p), rel=1e-5)
+    assert loss.item() == pytest.approx(
+        (d_a * info["loss_action"] + d_p * info["loss_pose"]) / (d_a + d_p), rel=1e-5
+    )
     policy.eval()
     torch.manual_seed(0)
     actions = policy.predict_action_chunk(obs_fn(2))
     torch.manual_seed(0)
     joint = policy.executed(policy.action_head.sample(policy.base_condition(policy.encode(obs_fn(2)))))
     assert torch.equal(actions, joint[..., :d_a])
-    assert torch.equal(inter.history.poses[:, -actions.shape[1] :], joint[..., d_a:])  # the poses of the same sample
+    assert torch.equal(
+        inter.history.poses[:, -actions.shape[1] :], joint[..., d_a:]
+    )  # the poses of the same sample
 
 
 @pytest.mark.parametrize("policy_type", ["x_dp3", "x_rise"])
@@ -180,7 +193,9 @@ def test_every_mode_trains_with_lerobot_train_then_acts(mode, tmp_path):
     out = tmp_path / "train"
     args = tiny_train_args(root, out, "x_dp3", steps=3) + [f"--policy.interaction.mode={mode}",
                                                          "--policy.interaction.n_cond_steps=4"]  # fmt: skip
-    proc = subprocess.run(args, env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        args, env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     policy = XDP3Policy.from_pretrained(ckpt)

@@ -33,7 +33,10 @@ def test_add_object_pose_to_an_existing_dataset_then_x_dp3_can_train_on_it(tmp_p
     cfg.policy.action_head.down_dims = (32, 64)
     dataset = lerobot_factory.make_dataset(cfg)
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
-    assert cfg.policy.input_features["observation.point_cloud"].shape == (64, 3)  # restored from the flat column
+    assert cfg.policy.input_features["observation.point_cloud"].shape == (
+        64,
+        3,
+    )  # restored from the flat column
     pre, _ = make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
     batch = pre(default_collate([dataset[i] for i in range(0, 20, 3)]))
     before = policy.interaction.pose_head.state_dict()

@@ -388,7 +388,9 @@ def test_presets_resolve_and_explicit_fields_override():
     assert "preset" not in dp3.to_dict()
     assert ObservationConfig(preset="default", **dp3.to_dict()).to_dict() == dp3.to_dict()
     assert ObservationConfig.from_dict(dp3.to_dict()).to_dict() == dp3.to_dict()
-    old_sidecar = {k: v for k, v in legacy.to_dict().items() if k not in ("znear", "zfar", "goal_points", "depth")}
+    old_sidecar = {
+        k: v for k, v in legacy.to_dict().items() if k not in ("znear", "zfar", "goal_points", "depth")
+    }
     assert ObservationConfig.from_dict(old_sidecar).to_dict() == legacy.to_dict()
     # Presets are not shared mutable state.
     dp3.crop_min[0] = 5.0

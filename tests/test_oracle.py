@@ -22,8 +22,10 @@ def _processors(policy):
     from lerobot_ximitator.policies.x_dp3.processor_x_dp3 import make_x_dp3_pre_post_processors
 
     stats = {
-        "observation.object_pose": {"min": torch.tensor([-1.0, -2.0, 0.0] + [-1.0] * 6),
-                                    "max": torch.tensor([30.0, 2.0, 1.0] + [1.0] * 6)},  # fmt: skip
+        "observation.object_pose": {
+            "min": torch.tensor([-1.0, -2.0, 0.0] + [-1.0] * 6),
+            "max": torch.tensor([30.0, 2.0, 1.0] + [1.0] * 6),
+        },  # fmt: skip
         "action": {"min": -torch.ones(4), "max": torch.ones(4)},
     }
     return make_x_dp3_pre_post_processors(policy.config, stats)[0]
@@ -55,7 +57,9 @@ def test_gt_oracle_conditions_each_chunk_on_the_true_poses_of_frames_t_minus_n_t
         t = call["t"]
         if not call["has_past"].any():
             continue
-        want = normalize_pose(pre, torch.from_numpy(np.stack([_true_pose(f, batch) for f in range(t - n, t)], 1)))
+        want = normalize_pose(
+            pre, torch.from_numpy(np.stack([_true_pose(f, batch) for f in range(t - n, t)], 1))
+        )
         assert torch.allclose(call["past_poses"], want), f"past poses at t={t}"
         assert not torch.equal(call["past_actions"], want[..., :4])  # the actions stay the policy's own
         checked += 1
@@ -76,7 +80,9 @@ def test_perturbation_keeps_rotations_and_has_the_asked_size():
     noisy = perturb_pose9d(pose, 0.2, 0.02, generator=g)
     # |w| of w ~ N(0, s^2 I_3) has mean s * sqrt(8 / pi): the geodesic angle of exp([w]x) is |w|
     assert rotation_error(noisy, pose).mean().item() == pytest.approx(0.2 * math.sqrt(8 / math.pi), rel=0.03)
-    assert translation_error(noisy, pose).mean().item() == pytest.approx(0.02 * math.sqrt(8 / math.pi), rel=0.03)
+    assert translation_error(noisy, pose).mean().item() == pytest.approx(
+        0.02 * math.sqrt(8 / math.pi), rel=0.03
+    )
     r = noisy[:, 3:9].reshape(-1, 2, 3)
     assert torch.allclose(r.norm(dim=-1), torch.ones(4000, 2, dtype=torch.float64))  # unit columns
     assert torch.allclose((r[:, 0] * r[:, 1]).sum(-1), torch.zeros(4000, dtype=torch.float64), atol=1e-9)

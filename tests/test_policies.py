@@ -153,7 +153,9 @@ def test_ema_is_saved_and_used_in_eval(tmp_path):
     policy.train()
     assert all(torch.equal(raw[k], v) for k, v in policy.state_dict().items())
     policy.save_pretrained(tmp_path)
-    assert all(torch.equal(raw[k], v) for k, v in policy.state_dict().items())  # saving leaves training weights
+    assert all(
+        torch.equal(raw[k], v) for k, v in policy.state_dict().items()
+    )  # saving leaves training weights
     loaded = type(policy).from_pretrained(tmp_path)
     assert all(torch.equal(ema[k], v) for k, v in loaded.state_dict().items())
 
@@ -164,7 +166,9 @@ def test_ema_is_saved_and_used_in_eval(tmp_path):
 def test_missing_object_pose_names_the_feature_and_the_fix():
     from common import features
 
-    cfg = XDP3Config(input_features=features(None), output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))})
+    cfg = XDP3Config(
+        input_features=features(None), output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))}
+    )
     with pytest.raises(ValueError, match=r"observation\.object_pose.*lerobot-ximitator-record"):
         XDP3Policy(cfg)
 
@@ -268,9 +272,13 @@ def test_drop_n_last_frames_pads_at_most_k_minus_1_targets(kind, tmp_path):
     cfg = make_policy(kind).config
     assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1 == 7
     tiny = make_tiny_dataset(tmp_path / "ds", num_episodes=2, episode_length=20)
-    ds = LeRobotDataset("local/tiny", root=tiny.root, delta_timestamps=resolve_delta_timestamps(cfg, tiny.meta))
+    ds = LeRobotDataset(
+        "local/tiny", root=tiny.root, delta_timestamps=resolve_delta_timestamps(cfg, tiny.meta)
+    )
     eps = ds.meta.episodes
-    sampler = EpisodeAwareSampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=cfg.drop_n_last_frames)
+    sampler = EpisodeAwareSampler(
+        eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=cfg.drop_n_last_frames
+    )
     target = slice(len(cfg.action_delta_indices) - cfg.horizon, None)  # the target part of the action window
     padded = [int(ds[i]["action_is_pad"][target].sum()) for i in sampler]
     assert max(padded) == cfg.n_action_steps - 1  # the last kept frame of each episode
@@ -286,18 +294,30 @@ def test_observation_settings_mismatch_is_a_clear_error_and_can_be_overridden():
     policy = make_policy("x_dp3", observation_settings=dict(SETTINGS)).eval()
     same = {**env_obs(1), "info": {INFO_KEY: {**SETTINGS, "crop_min": (-0.5, 0.2, 0.0)}}}  # tuples == lists
     policy.select_action(same)
-    other = {**env_obs(1), "info": {INFO_KEY: {**SETTINGS, "crop_min": [-0.5, 0.3, 0.0], "state": "hand_gripper"}}}
+    other = {
+        **env_obs(1),
+        "info": {INFO_KEY: {**SETTINGS, "crop_min": [-0.5, 0.3, 0.0], "state": "hand_gripper"}},
+    }
     policy.reset()
-    with pytest.raises(ValueError, match=r"(?s)crop_min: trained with \[-0\.5, 0\.2, 0\.0\].*state:.*check_observation_settings=false"):
+    with pytest.raises(
+        ValueError,
+        match=r"(?s)crop_min: trained with \[-0\.5, 0\.2, 0\.0\].*state:.*check_observation_settings=false",
+    ):
         policy.select_action(other)
-    policy = make_policy("x_dp3", observation_settings=dict(SETTINGS), check_observation_settings=False).eval()
+    policy = make_policy(
+        "x_dp3", observation_settings=dict(SETTINGS), check_observation_settings=False
+    ).eval()
     policy.select_action(other)  # knowingly evaluated elsewhere
     make_policy("x_dp3").eval().select_action(other)  # trained on data that does not say: nothing to check
 
     # a checkpoint from before a settings field existed: the field had the default preset's value
     from lerobot_ximitator.observation.config import ObservationConfig
 
-    old = {k: v for k, v in ObservationConfig(num_points=64).to_dict().items() if k not in ("znear", "goal_points")}
+    old = {
+        k: v
+        for k, v in ObservationConfig(num_points=64).to_dict().items()
+        if k not in ("znear", "goal_points")
+    }
     env_now = {**env_obs(1), "info": {INFO_KEY: ObservationConfig(num_points=64).to_dict()}}
     make_policy("x_dp3", observation_settings=old).eval().select_action(env_now)
     env_dp3 = {**env_obs(1), "info": {INFO_KEY: ObservationConfig(preset="dp3", num_points=64).to_dict()}}

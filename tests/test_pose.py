@@ -50,9 +50,15 @@ def test_quaternion_round_trip_both_orders(order):
 def test_known_rotation_90deg_about_z_in_both_orders():
     s = math.sqrt(0.5)
     rz = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
-    assert torch.allclose(P.quaternion_to_matrix(torch.tensor([s, 0, 0, s], dtype=torch.float64), "wxyz"), rz, atol=1e-12)
-    assert torch.allclose(P.quaternion_to_matrix(torch.tensor([0, 0, s, s], dtype=torch.float64), "xyzw"), rz, atol=1e-12)
-    pose = P.pose9d_from_pos_quat(torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[s, 0, 0, s]], dtype=torch.float64), "wxyz")
+    assert torch.allclose(
+        P.quaternion_to_matrix(torch.tensor([s, 0, 0, s], dtype=torch.float64), "wxyz"), rz, atol=1e-12
+    )
+    assert torch.allclose(
+        P.quaternion_to_matrix(torch.tensor([0, 0, s, s], dtype=torch.float64), "xyzw"), rz, atol=1e-12
+    )
+    pose = P.pose9d_from_pos_quat(
+        torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[s, 0, 0, s]], dtype=torch.float64), "wxyz"
+    )
     # columns of Rz: first (0, 1, 0), second (-1, 0, 0)
     assert torch.allclose(pose, torch.tensor([0, 0, 0, 0, 1, 0, -1, 0, 0], dtype=torch.float64), atol=1e-12)
     pos, quat = P.pose9d_to_pos_quat(pose, "xyzw")
@@ -80,7 +86,11 @@ def test_degenerate_6d_input_gives_finite_rotation():
 def test_errors_translation_and_geodesic_rotation():
     ident = torch.tensor([0, 0, 0, 1, 0, 0, 0, 1, 0], dtype=torch.float64)
     s = math.sqrt(0.5)
-    rz90 = P.pose9d_from_pos_quat(torch.tensor([[0.03, 0.04, 0.0]], dtype=torch.float64), torch.tensor([[s, 0, 0, s]], dtype=torch.float64), "wxyz")
+    rz90 = P.pose9d_from_pos_quat(
+        torch.tensor([[0.03, 0.04, 0.0]], dtype=torch.float64),
+        torch.tensor([[s, 0, 0, s]], dtype=torch.float64),
+        "wxyz",
+    )
     assert torch.allclose(P.translation_error(rz90, ident), torch.tensor([0.05], dtype=torch.float64))
     assert torch.allclose(P.rotation_error(rz90, ident), torch.tensor([math.pi / 2], dtype=torch.float64))
     two = torch.cat([ident, rz90])

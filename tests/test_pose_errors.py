@@ -29,7 +29,9 @@ def rot_z(deg: float) -> np.ndarray:
 
 def object_pose(frame: int, row: int) -> np.ndarray:
     """The true pose at ``frame``; rows start at different places."""
-    return pose9d_from_matrix_np(rot_z(STEP_DEG * frame + 5 * row), np.array([0.1 * row + STEP_M * frame, 0.2, 0.3]))
+    return pose9d_from_matrix_np(
+        rot_z(STEP_DEG * frame + 5 * row), np.array([0.1 * row + STEP_M * frame, 0.2, 0.3])
+    )
 
 
 class StubEnv:
@@ -78,15 +80,22 @@ class StubPolicy:
         poses = []
         for frame, row in state.round().long().tolist():
             true = object_pose(frame, row)
-            rot = rot_z(self.offset_deg) @ np.stack([true[3:6], true[6:9], np.cross(true[3:6], true[6:9])], -1)
+            rot = rot_z(self.offset_deg) @ np.stack(
+                [true[3:6], true[6:9], np.cross(true[3:6], true[6:9])], -1
+            )
             poses.append(pose9d_from_matrix_np(rot, true[:3] + self.offset_m))
-        self.current_pose = normalize_pose(self.preprocessor, torch.tensor(np.stack(poses), dtype=torch.float32))
+        self.current_pose = normalize_pose(
+            self.preprocessor, torch.tensor(np.stack(poses), dtype=torch.float32)
+        )
         return torch.zeros(len(poses), 4)
 
 
 def preprocessor() -> PolicyProcessorPipeline:
     """Only the pose normaliser, with stats that are not the identity (translation range 0.5 m)."""
-    pose = {"min": torch.tensor([-0.2, 0.0, 0.1] + [-1.0] * 6), "max": torch.tensor([0.3, 0.5, 0.6] + [1.0] * 6)}
+    pose = {
+        "min": torch.tensor([-0.2, 0.0, 0.1] + [-1.0] * 6),
+        "max": torch.tensor([0.3, 0.5, 0.6] + [1.0] * 6),
+    }
     step = PointCloudPoseNormalizerStep(features={}, norm_map={FeatureType.STATE: NormalizationMode.MIN_MAX},
                                         stats={OBJECT_POSE: pose},
                                         target_features={OBJECT_POSE: PolicyFeature(FeatureType.STATE, (9,))})  # fmt: skip

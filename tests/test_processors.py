@@ -14,7 +14,10 @@ from lerobot_ximitator.processing import (
 
 def stats():
     return {
-        "observation.point_cloud": {"min": torch.tensor([[-1.0, 0, 0], [0, -2, 0]]), "max": torch.tensor([[1.0, 1, 1], [0, 0, 3]])},
+        "observation.point_cloud": {
+            "min": torch.tensor([[-1.0, 0, 0], [0, -2, 0]]),
+            "max": torch.tensor([[1.0, 1, 1], [0, 0, 3]]),
+        },
         "observation.state": {"min": torch.zeros(4), "max": torch.ones(4)},
         "observation.object_pose": {
             "min": torch.tensor([0.1, 0.2, 0.3, -0.5, -0.5, 0, -1, 0, 0]),
@@ -41,9 +44,17 @@ def test_x_dp3_processors_normalise_pose_keep_rotation_and_round_trip_through_di
     policy = make_policy("x_dp3")
     pre, post = make_x_dp3_pre_post_processors(policy.config, stats())
     names = [type(s).__name__ for s in pre.steps]
-    assert names[:3] == ["RenameObservationsProcessorStep", "AddBatchDimensionProcessorStep", "DeviceProcessorStep"]
+    assert names[:3] == [
+        "RenameObservationsProcessorStep",
+        "AddBatchDimensionProcessorStep",
+        "DeviceProcessorStep",
+    ]
     pose = torch.tensor([[0.3, 0.2, 0.35, 0.6, 0.8, 0.0, -0.8, 0.6, 0.0]])
-    batch = {"observation.object_pose": pose.clone(), "observation.point_cloud": torch.zeros(1, 2, 3), "observation.state": torch.zeros(1, 4)}
+    batch = {
+        "observation.object_pose": pose.clone(),
+        "observation.point_cloud": torch.zeros(1, 2, 3),
+        "observation.state": torch.zeros(1, 4),
+    }
     out = pre(batch)
     normed = out["observation.object_pose"]
     assert torch.allclose(normed[0, 3:], pose[0, 3:])  # rotation columns untouched
@@ -73,8 +84,12 @@ def test_x_dp3_processors_normalise_pose_keep_rotation_and_round_trip_through_di
 
 def _assert_adapted(pose_stats: dict, where: str) -> None:
     lo, hi = pose_stats["min"].float().cpu(), pose_stats["max"].float().cpu()
-    assert lo[3:].tolist() == [-1.0] * 6 and hi[3:].tolist() == [1.0] * 6, f"{where}: rotation stats {lo}, {hi}"
-    assert torch.allclose(hi[1] - lo[1], torch.tensor(MIN_TRANSLATION_RANGE)), f"{where}: translation floor lost"
+    assert lo[3:].tolist() == [-1.0] * 6 and hi[3:].tolist() == [1.0] * 6, (
+        f"{where}: rotation stats {lo}, {hi}"
+    )
+    assert torch.allclose(hi[1] - lo[1], torch.tensor(MIN_TRANSLATION_RANGE)), (
+        f"{where}: translation floor lost"
+    )
 
 
 def test_adaptation_survives_float64_input_and_explicit_to(tmp_path):
@@ -84,7 +99,9 @@ def test_adaptation_survives_float64_input_and_explicit_to(tmp_path):
     normalizer = find_normalizer(pre)
     assert str(normalizer.device) == policy.config.device  # built on the policy's device
     batch = {
-        "observation.object_pose": torch.tensor([[0.3, 0.2, 0.35, 0.6, 0.8, 0.0, -0.8, 0.6, 0.0]], dtype=torch.float64),
+        "observation.object_pose": torch.tensor(
+            [[0.3, 0.2, 0.35, 0.6, 0.8, 0.0, -0.8, 0.6, 0.0]], dtype=torch.float64
+        ),
         "observation.point_cloud": torch.zeros(1, 2, 3, dtype=torch.float64),
         "observation.state": torch.zeros(1, 4, dtype=torch.float64),
     }
@@ -92,11 +109,16 @@ def test_adaptation_survives_float64_input_and_explicit_to(tmp_path):
     assert normalizer._tensor_stats["observation.object_pose"]["min"].dtype == torch.float64
     _assert_adapted(normalizer._tensor_stats["observation.object_pose"], "after a float64 batch")
     assert torch.allclose(out["observation.object_pose"][0, 3:], batch["observation.object_pose"][0, 3:])
-    assert normalizer._tensor_stats["observation.point_cloud"]["min"].shape == (3,)  # still pooled over points
+    assert normalizer._tensor_stats["observation.point_cloud"]["min"].shape == (
+        3,
+    )  # still pooled over points
     normalizer.to(device="cpu", dtype=torch.float32)
     _assert_adapted(normalizer._tensor_stats["observation.object_pose"], "after to()")
     saved = normalizer.state_dict()
-    _assert_adapted({"min": saved["observation.object_pose.min"], "max": saved["observation.object_pose.max"]}, "state_dict")
+    _assert_adapted(
+        {"min": saved["observation.object_pose.min"], "max": saved["observation.object_pose.max"]},
+        "state_dict",
+    )
 
     pre.save_pretrained(tmp_path)
     post.save_pretrained(tmp_path)
@@ -117,7 +139,10 @@ def test_fine_tuning_override_goes_through_the_adaptation(tmp_path):
     pre.save_pretrained(tmp_path)
     post.save_pretrained(tmp_path)
     new = stats()
-    new["observation.object_pose"] = {"min": torch.tensor([1.0, 2.0, 3.0] + [-0.2] * 6), "max": torch.tensor([1.5, 2.0, 3.5] + [0.3] * 6)}
+    new["observation.object_pose"] = {
+        "min": torch.tensor([1.0, 2.0, 3.0] + [-0.2] * 6),
+        "max": torch.tensor([1.5, 2.0, 3.5] + [0.3] * 6),
+    }
     from lerobot.policies.factory import make_pre_post_processors
 
     cfg = policy.config
@@ -134,7 +159,9 @@ def test_fine_tuning_override_goes_through_the_adaptation(tmp_path):
     assert "observation.object_pose" in normalizer.features  # the pose target survives the features override
     pose = normalizer._tensor_stats["observation.object_pose"]
     _assert_adapted(pose, "fine-tuning override")
-    assert torch.allclose(pose["min"][[0, 2]], torch.tensor([1.0, 3.0])) and torch.allclose(pose["max"][[0, 2]], torch.tensor([1.5, 3.5]))
+    assert torch.allclose(pose["min"][[0, 2]], torch.tensor([1.0, 3.0])) and torch.allclose(
+        pose["max"][[0, 2]], torch.tensor([1.5, 3.5])
+    )
 
 
 def test_lerobot_processor_loader_is_compatible():
@@ -153,7 +180,9 @@ def test_processors_and_policy_build_in_either_order(order):
     from lerobot_ximitator.policies.x_dp3.configuration_x_dp3 import XDP3Config
 
     cfg = XDP3Config(
-        input_features=features(9), output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))}, device="cpu"
+        input_features=features(9),
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))},
+        device="cpu",
     )
     if order == "processors_first":
         pre, _ = make_pre_post_processors(cfg, dataset_stats=stats())

@@ -80,7 +80,10 @@ def test_dataset_loads_with_expected_features(recorded_dataset):
     side = json.loads((summary.root / DATASET_SIDECAR).read_text())
     assert side["obs"]["num_points"] == 512 and side["fps"] == XMETAWORLD_FPS
     # what policies need travels in meta/info.json too, where LeRobot's dataset tools copy it
-    assert f["observation.state"]["info"]["ximitator"] == carried_info(side) and carried_info(side)["obs"] == side["obs"]
+    assert (
+        f["observation.state"]["info"]["ximitator"] == carried_info(side)
+        and carried_info(side)["obs"] == side["obs"]
+    )
     assert side["obs"] == cfg.obs.to_dict() and side["obs_preset"] == "default"
     assert [e["episode_index"] for e in side["episodes"]] == list(range(RECORDED_EPISODES))
     assert sum(e["frames"] for e in side["episodes"]) == ds.num_frames

@@ -104,7 +104,9 @@ def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path
         assert result["success"] == sum(result["successes"]) / 2
         assert ("oracle_successes" in result) == (variant == "x_dp3")  # oracle_variants: x_dp3 only
     assert len(result["successes"]) == 2
-    oracle = json.loads((out / "cells" / "reach-v3" / "x_dp3" / "seed0" / "oracle" / "pose_errors.json").read_text())
+    oracle = json.loads(
+        (out / "cells" / "reach-v3" / "x_dp3" / "seed0" / "oracle" / "pose_errors.json").read_text()
+    )
     assert oracle["summary"]["oracle"] == "gt" and [e["seed"] for e in oracle["episodes"]] == [1000, 1001]
     md = (out / "results.md").read_text()
     assert (out / "results.png").stat().st_size > 0 and "| x_dp3 |" in md

@@ -257,7 +257,9 @@ def test_without_a_past_x_rises_training_pass_is_rises():
     missing, _ = rise.load_state_dict(x_rise.state_dict(), strict=False)
     assert not missing
     batch = rise_batch(x_rise)
-    batch["action_is_pad"][:, 0] = batch["observation.object_pose_is_pad"][:, 0] = True  # t-N before the start
+    batch["action_is_pad"][:, 0] = batch["observation.object_pose_is_pad"][:, 0] = (
+        True  # t-N before the start
+    )
     chunks = x_rise.split_training_batch(batch, x_rise.config.do_mask_loss_for_padding)
     assert not chunks.action_has_past.any()
     torch.manual_seed(1)

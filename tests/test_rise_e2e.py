@@ -21,7 +21,10 @@ TINY_RISE = [
     "--policy.action_head.diffusion_step_embed_dim=32",
     "--policy.action_head.num_inference_steps=2",
 ]
-POLICIES = {"rise": ("rgb", ["--policy.use_point_color=true"]), "x_rise": ("xyz", ["--policy.interaction.n_cond_steps=4"])}
+POLICIES = {
+    "rise": ("rgb", ["--policy.use_point_color=true"]),
+    "x_rise": ("xyz", ["--policy.interaction.n_cond_steps=4"]),
+}
 
 
 def env_args(colour: str) -> list[str]:
@@ -49,7 +52,10 @@ def checkpoints(tmp_path_factory) -> dict[str, Path]:
         ckpt = train / "checkpoints" / "last" / "pretrained_model"
         config = json.loads((ckpt / "config.json").read_text())
         assert config["type"] == policy_type and config["dim_model"] == 32
-        assert config["input_features"]["observation.point_cloud"]["shape"] == [64, 6 if colour == "rgb" else 3]
+        assert config["input_features"]["observation.point_cloud"]["shape"] == [
+            64,
+            6 if colour == "rgb" else 3,
+        ]
         out[policy_type] = ckpt
     return out
 

@@ -203,7 +203,10 @@ def test_stock_record_then_train_then_rollout_on_the_simulated_robot(tmp_path):
     wrong = run([*[a for a in rollout if "image" not in a], "--robot.obs.camera_name=corner3", "--robot.obs.cameras=[corner3]",
                  f"--robot.log_dir={tmp_path / 'wrong_log'}", "--dataset.repo_id=local/rollout_c",
                  f"--dataset.root={tmp_path / 'rollout_c'}"], ok=False)  # fmt: skip
-    assert wrong.returncode != 0 and "makes its point cloud from ['observation.images.corner2_depth']" in wrong.stdout + wrong.stderr
+    assert (
+        wrong.returncode != 0
+        and "makes its point cloud from ['observation.images.corner2_depth']" in wrong.stdout + wrong.stderr
+    )
 
     # real-time chunking: our policies do not implement it, and lerobot-rollout says so before it starts
     rtc = run([*rollout, "--inference.type=rtc", f"--robot.log_dir={tmp_path / 'rtc_log'}",

@@ -82,7 +82,9 @@ def test_fine_tuning_with_policy_path_uses_the_new_datasets_adapted_stats(tmp_pa
     ckpt_a = tmp_path / "a" / "checkpoints" / "last" / "pretrained_model"
     args = tiny_train_args(second, tmp_path / "b", "x_dp3", steps=3)
     args[1] = f"--policy.path={ckpt_a}"  # instead of --policy.type: fine-tune the checkpoint
-    args = [a for a in args if not a.startswith("--policy.action_head")]  # the architecture comes from the checkpoint
+    args = [
+        a for a in args if not a.startswith("--policy.action_head")
+    ]  # the architecture comes from the checkpoint
     proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
 

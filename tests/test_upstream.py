@@ -14,8 +14,12 @@ def _array2d_frame(tmp_path):
     back with pandas after ``datasets`` has registered its arrow extension types (LeRobot imports it)."""
     import datasets
 
-    features = datasets.Features({"cloud": datasets.Array2D(shape=(4, 3), dtype="float32"), "ep": datasets.Value("int64")})
-    ds = datasets.Dataset.from_dict({"cloud": [np.zeros((4, 3), np.float32)] * 3, "ep": [0, 0, 1]}, features=features)
+    features = datasets.Features(
+        {"cloud": datasets.Array2D(shape=(4, 3), dtype="float32"), "ep": datasets.Value("int64")}
+    )
+    ds = datasets.Dataset.from_dict(
+        {"cloud": [np.zeros((4, 3), np.float32)] * 3, "ep": [0, 0, 1]}, features=features
+    )
     ds.to_parquet(tmp_path / "f.parquet")
     return pd.read_parquet(tmp_path / "f.parquet")
 
@@ -66,9 +70,15 @@ def test_lerobot_convert_image_to_video_drops_the_cameras_stats_that_train_then_
     features = {
         "observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
         "action": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]},
-        "observation.images.cam": {"dtype": "image", "shape": (64, 64, 3), "names": ["height", "width", "channels"]},
+        "observation.images.cam": {
+            "dtype": "image",
+            "shape": (64, 64, 3),
+            "names": ["height", "width", "channels"],
+        },
     }
-    ds = LeRobotDataset.create(repo_id="local/img", fps=10, features=features, root=tmp_path / "img", use_videos=False)
+    ds = LeRobotDataset.create(
+        repo_id="local/img", fps=10, features=features, root=tmp_path / "img", use_videos=False
+    )
     rng = np.random.default_rng(0)
     for _ in range(4):
         ds.add_frame({"observation.state": np.zeros(2, np.float32), "action": np.zeros(2, np.float32), "task": "t",
@@ -76,7 +86,9 @@ def test_lerobot_convert_image_to_video_drops_the_cameras_stats_that_train_then_
     ds.save_episode()
     ds.finalize()
     assert "observation.images.cam" in LeRobotDataset("local/img", root=tmp_path / "img").meta.stats
-    video = convert_image_to_video_dataset(ds, output_dir=tmp_path / "video", repo_id="local/video", num_workers=1)
+    video = convert_image_to_video_dataset(
+        ds, output_dir=tmp_path / "video", repo_id="local/video", num_workers=1
+    )
     assert "observation.images.cam" not in video.meta.stats  # the fault
     cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/video", root=str(tmp_path / "video")),
                               policy=ACTConfig(device="cpu"))  # fmt: skip

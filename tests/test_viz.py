@@ -34,7 +34,9 @@ def test_an_episode_loads_with_its_clouds_poses_and_end_effector_path(recorded_d
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
 def test_the_animation_and_the_still_are_written(recorded_dataset, tmp_path, suffix):
     out = tmp_path / f"ep{suffix}"
-    cfg = _cfg(recorded_dataset, tmp_path, output=str(out), stride=8, frame_png=str(tmp_path / "f.png"), frame=3)
+    cfg = _cfg(
+        recorded_dataset, tmp_path, output=str(out), stride=8, frame_png=str(tmp_path / "f.png"), frame=3
+    )
     assert animate_episode(load_episode(cfg), cfg) == out
     assert out.stat().st_size > 1000 and (tmp_path / "f.png").stat().st_size > 1000
     assert not list(tmp_path.glob("*.part*"))
@@ -45,7 +47,13 @@ def test_bad_requests_are_clear_errors(recorded_dataset, tmp_path):
         cfg = _cfg(recorded_dataset, tmp_path, output=str(tmp_path / "x.avi"))
         animate_episode(load_episode(cfg), cfg)
     with pytest.raises(ValueError, match="--frame must be in"):
-        cfg = _cfg(recorded_dataset, tmp_path, output=str(tmp_path / "x.gif"), frame_png=str(tmp_path / "f.png"), frame=10**6)
+        cfg = _cfg(
+            recorded_dataset,
+            tmp_path,
+            output=str(tmp_path / "x.gif"),
+            frame_png=str(tmp_path / "f.png"),
+            frame=10**6,
+        )
         animate_episode(load_episode(cfg), cfg)
     with pytest.raises(ValueError, match="--repo_id"):
         load_episode(EpisodeVizConfig())
@@ -58,7 +66,9 @@ def test_a_dataset_without_point_clouds_is_a_clear_error(tmp_path):
                                features={"observation.state": {"dtype": "float32", "shape": (2,), "names": None},
                                          "action": {"dtype": "float32", "shape": (2,), "names": None}})  # fmt: skip
     for _ in range(3):
-        ds.add_frame({"observation.state": np.zeros(2, np.float32), "action": np.zeros(2, np.float32), "task": "t"})
+        ds.add_frame(
+            {"observation.state": np.zeros(2, np.float32), "action": np.zeros(2, np.float32), "task": "t"}
+        )
     ds.save_episode()
     ds.finalize()
     with pytest.raises(ValueError, match="no 'observation.point_cloud'.*lerobot-dataset-viz"):

@@ -24,14 +24,20 @@ def wandb_history(run_file) -> list[dict]:
         record = wandb_internal_pb2.Record()
         record.ParseFromString(data)
         if record.WhichOneof("record_type") == "history":
-            rows.append({(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item})
+            rows.append(
+                {(i.key or "/".join(i.nested_key)): json.loads(i.value_json) for i in record.history.item}
+            )
     return rows
 
 
 @pytest.mark.slow
 def test_wandb_shows_the_action_and_pose_losses_separately(tmp_path):
     make_tiny_dataset(tmp_path / "ds", num_episodes=2, episode_length=20)
-    args = [a for a in tiny_train_args(tmp_path / "ds", tmp_path / "out", "x_dp3", steps=3) if a != "--wandb.enable=false"]
+    args = [
+        a
+        for a in tiny_train_args(tmp_path / "ds", tmp_path / "out", "x_dp3", steps=3)
+        if a != "--wandb.enable=false"
+    ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     proc = subprocess.run([*args, "--wandb.enable=true", "--wandb.mode=offline", "--wandb.project=ximitator-test",
                            "--policy.interaction.pose_loss_weight=0.5"], env=env, capture_output=True, text=True,
@@ -42,5 +48,7 @@ def test_wandb_shows_the_action_and_pose_losses_separately(tmp_path):
     assert [r["train/steps"] for r in rows] == [1, 2, 3]
     for row in rows:
         # the parts are the parts of the logged total: L = L_action + lambda * L_pose
-        assert row["train/loss"] == pytest.approx(row["train/loss_action"] + 0.5 * row["train/loss_pose"], rel=1e-5)
+        assert row["train/loss"] == pytest.approx(
+            row["train/loss_action"] + 0.5 * row["train/loss_pose"], rel=1e-5
+        )
         assert row["train/loss_pose"] > 0

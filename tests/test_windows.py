@@ -111,7 +111,10 @@ def test_make_dataset_loads_the_windows_through_lerobot(tiny):
     ds = lerobot_factory.make_dataset(train_config(tiny, "x_dp3"))
     assert type(ds) is LeRobotDataset and type(ds.reader) is windows.ColumnCachedDatasetReader
     item = ds[0]  # first frame of an episode: the whole conditional window is padding
-    assert item["observation.point_cloud"].shape == (2, 64 * 3)  # stored flat; the preprocessor restores (P, C)
+    assert item["observation.point_cloud"].shape == (
+        2,
+        64 * 3,
+    )  # stored flat; the preprocessor restores (P, C)
     assert item["observation.object_pose"].shape == (23, 9)
     assert item["action"].shape == (23, 4)
     assert (

@@ -68,7 +68,9 @@ def checkpoint(dataset, tmp_path_factory) -> Path:
 def test_lerobot_act_trains_on_the_same_dataset(dataset, tmp_path):
     """The baseline: LeRobot's own ACT reads the recorder's two-camera dataset as it is."""
     run(train_args(dataset, tmp_path / "act", "act"))
-    config = json.loads((tmp_path / "act" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    config = json.loads(
+        (tmp_path / "act" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text()
+    )
     assert config["type"] == "act" and sorted(k for k in config["input_features"] if "images" in k) == [
         "observation.images.corner2",
         "observation.images.gripperPOV",

@@ -218,7 +218,9 @@ def test_recording_replays_bit_exactly(tmp_path, family, task, fps, robot, targe
         obs, info = env.reset(seed=ep["seed"])
         for t in range(ep["frames"]):
             frame = ds.hf_dataset[start + t]
-            np.testing.assert_array_equal(frame["observation.point_cloud"].numpy(), obs["point_cloud"].reshape(-1))
+            np.testing.assert_array_equal(
+                frame["observation.point_cloud"].numpy(), obs["point_cloud"].reshape(-1)
+            )
             np.testing.assert_array_equal(frame["observation.state"].numpy(), obs["agent_pos"])
             np.testing.assert_array_equal(frame["observation.object_pose"].numpy(), info["object_pose"])
             obs, _, _, _, info = env.step(frame["action"].numpy())

@@ -67,7 +67,14 @@ def make_tiny_dataset(
     if not with_pose:
         features.pop("observation.object_pose")
     ds = LeRobotDataset.create(repo_id="local/tiny", fps=FPS, features=features, root=root, use_videos=False)
-    table = np.stack([rng.uniform(-0.3, 0.3, num_points // 2), rng.uniform(-0.3, 0.3, num_points // 2), np.zeros(num_points // 2)], -1)
+    table = np.stack(
+        [
+            rng.uniform(-0.3, 0.3, num_points // 2),
+            rng.uniform(-0.3, 0.3, num_points // 2),
+            np.zeros(num_points // 2),
+        ],
+        -1,
+    )
     for _ in range(num_episodes):
         start = rng.uniform(-0.2, 0.2, 3) * [1, 1, 0] + [0, 0, 0.02]
         velocity = rng.uniform(-0.01, 0.01, 3) * [1, 1, 0]
@@ -81,7 +88,9 @@ def make_tiny_dataset(
             poses = [pose9d_from_matrix_np(rot, obj + [0.05 * k, 0, 0]) for k in range(n_objects)]
             frame = {
                 "observation.point_cloud": np.concatenate([table, blob]).astype(np.float32).reshape(shape),
-                "observation.state": np.concatenate([robot, [float(t > episode_length // 2)]]).astype(np.float32),
+                "observation.state": np.concatenate([robot, [float(t > episode_length // 2)]]).astype(
+                    np.float32
+                ),
                 "action": np.concatenate([step, [float(t > episode_length // 2)]]).astype(np.float32),
                 "task": "follow the object",
             }
@@ -97,7 +106,9 @@ def make_tiny_dataset(
 MIXED_IMAGE_SHAPE = (8, 8, 3)
 
 
-def make_mixed_dataset(root: Path, num_episodes: int = 3, episode_length: int = 8, seed: int = 0) -> LeRobotDataset:
+def make_mixed_dataset(
+    root: Path, num_episodes: int = 3, episode_length: int = 8, seed: int = 0
+) -> LeRobotDataset:
     """Write and finalize a tiny dataset with the X- features plus columns of other types, and return it.
 
     Besides the float32 point cloud (64 * 3,), state (4,), object pose (9,) and action (4,) of

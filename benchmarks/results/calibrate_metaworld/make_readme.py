@@ -41,7 +41,10 @@ def main() -> None:
     if len(sys.argv) > 1:
         copy_results(Path(sys.argv[1]))
     by_task = {r["task"]: r for r in csv.DictReader((HERE / "results.csv").open())}
-    table = ["| task (paper group) | dp3 success, 50 episodes | 95% interval | in 25-75%? |", "|---|---|---|---|"]
+    table = [
+        "| task (paper group) | dp3 success, 50 episodes | 95% interval | in 25-75%? |",
+        "|---|---|---|---|",
+    ]
     mid = []
     for task, group in TASKS.items():
         if task not in by_task:

@@ -202,8 +202,9 @@ class MarkerEstimator:
                     continue
                 pose = candidates[pick]
                 if depths is not None and name in depths:
-                    marker_to_cam = np.linalg.inv(cam_to_base) @ pose @ spec.marker_to_object
-                    refined = refine_with_depth(marker_to_cam, img_pts, depths[name], calib)
+                    # both IPPE poses: the plane from depth tells the mirrored one apart
+                    in_cam = [np.linalg.inv(cam_to_base) @ c @ spec.marker_to_object for c in candidates]
+                    refined = refine_with_depth(in_cam, img_pts, depths[name], calib)
                     if refined is None:
                         continue  # no depth on the marker: an occluded or mis-detected square
                     pose = cam_to_base @ refined @ np.linalg.inv(spec.marker_to_object)
@@ -221,7 +222,7 @@ class MarkerEstimator:
 
 
 def refine_with_depth(
-    marker_to_cam: np.ndarray,
+    candidates: list[np.ndarray],
     corners_px: np.ndarray,
     depth: np.ndarray,
     calib: CameraCalibration,
@@ -231,8 +232,9 @@ def refine_with_depth(
     """The marker's pose in the camera (4x4) with its plane from the depth pixels inside its corners.
 
     The plane (a least-squares fit, refitted on the pixels within ``inlier_m`` of the first) gives the
-    normal (the marker's z) and, where the ray through the marker's centre meets it, the position; the
-    corners' pose gives the in-plane x axis. None when fewer than ``min_pixels`` depth pixels remain
+    normal (the marker's z) and, where the ray through the marker's centre meets it, the position; of
+    the corners' ``candidates`` (marker-to-camera 4x4, IPPE's two mirrored solutions), the one whose z is
+    nearest that normal gives the in-plane x axis. None when fewer than ``min_pixels`` depth pixels remain
     (the marker's face has no depth: occluded, or not the face the depth sees).
     """
     import cv2
@@ -270,6 +272,7 @@ def refine_with_depth(
         return None
     # the in-plane angle from the corners' pose (fitting the four corners again on the plane was worse:
     # measured 3.9 deg against 0.3 on a 20-pixel marker seen at a slant)
+    marker_to_cam = max(candidates, key=lambda c: float(c[:3, 2] @ normal))
     x = marker_to_cam[:3, 0] - (marker_to_cam[:3, 0] @ normal) * normal
     x /= np.linalg.norm(x)
     out = np.eye(4)

@@ -1,0 +1,220 @@
+"""The pose labeller's parts against known poses: markers, gap filling, depth tracking, bad input.
+
+Scenes here are drawn without a simulator (a plane's depth, a box's visible surface), so every pose is
+known exactly; tests/test_labels_e2e.py runs the command on simulator recordings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from lerobot_ximitator.labels.markers import MarkerEstimator, parse_markers
+from lerobot_ximitator.labels.tracking import DepthTracker, TrackSettings, load_object_model, model_from_mesh
+from lerobot_ximitator.labels.trajectory import LabelGapError, fill_gaps, smooth
+from lerobot_ximitator.observation.camera import Intrinsics
+from lerobot_ximitator.observation.depth import CameraCalibration
+from lerobot_ximitator.observation.sticker import draw_sticker, marker_image, sticker_side_m
+from lerobot_ximitator.pose import transform_errors_np
+
+K = Intrinsics(640, 480, 600.0, 600.0, 319.5, 239.5)
+CAM_TO_BASE = np.eye(4)
+CAM_TO_BASE[:3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()  # looking down at the table
+CAM_TO_BASE[:3, 3] = [0.0, 0.0, 0.8]
+
+
+def transform(rotvec=(0, 0, 0), t=(0, 0, 0)) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    out[:3, 3] = t
+    return out
+
+
+def calibration() -> dict[str, CameraCalibration]:
+    return {
+        "cam": CameraCalibration(
+            K.width, K.height, K.fx, K.fy, K.cx, K.cy, CAM_TO_BASE.tolist(), 0.001, "cam"
+        )
+    }
+
+
+def plane_depth(marker_to_base: np.ndarray) -> np.ndarray:
+    """Depth (m) of the infinite plane through the marker, seen by the test camera."""
+    cam = np.linalg.inv(CAM_TO_BASE) @ marker_to_base
+    n, p = cam[:3, 2], cam[:3, 3]
+    rays = K.rays().reshape(K.height, K.width, 3)
+    return (n @ p) / (rays @ n)
+
+
+def scene_with_marker(marker_to_base: np.ndarray, size_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    depth = plane_depth(marker_to_base)
+    grey = np.full((K.height, K.width, 3), 90, np.uint8)
+    image, shown = draw_sticker(grey, depth, K, CAM_TO_BASE, marker_to_base, marker_image("DICT_4X4_50", 3),
+                                sticker_side_m("DICT_4X4_50", size_m))  # fmt: skip
+    assert shown > 100
+    return image, np.rint(depth * 1000).astype(np.uint16)
+
+
+MARKER_ON_OBJECT = transform((0.0, 0.0, 0.3), (0.03, -0.02, 0.025))  # the marker sits off the object's origin
+
+
+def markers(size_m: float = 0.05, marker_to_object: np.ndarray = MARKER_ON_OBJECT):
+    return parse_markers({"dictionary": "DICT_4X4_50",
+                          "objects": [{"marker_id": 3, "size_m": size_m, "marker_to_object": marker_to_object.tolist()}]})  # fmt: skip
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 35.0])
+def test_marker_pose_matches_the_drawn_one(tilt_deg: float) -> None:
+    obj = transform(np.deg2rad([tilt_deg, 10.0, 20.0]) * [1, 1, 1], (0.05, 0.04, 0.02))
+    image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT)
+    est = MarkerEstimator(markers(), calibration())
+    corners_only = est.estimate({"cam": image})[0]
+    with_depth = est.estimate({"cam": image}, depths={"cam": depth_mm})[0]
+    for seen, mm, deg in ((corners_only, 1.5, 1.0), (with_depth, 1.5, 1.0)):
+        assert seen is not None and seen.cameras == ["cam"]
+        err_m, err_deg = transform_errors_np(seen.pose, obj)
+        assert err_m * 1000 < mm and err_deg < deg, (err_m, err_deg)
+    # the pose is the object's, not the marker's: a file that forgets where the marker sits is 3.6 cm off
+    wrong = MarkerEstimator(markers(marker_to_object=np.eye(4)), calibration()).estimate({"cam": image})[0]
+    assert transform_errors_np(wrong.pose, obj)[0] > 0.03
+    # the size scales the distance from the corners alone: a file that says 4 instead of 5 cm is off
+    small = MarkerEstimator(markers(size_m=0.04), calibration()).estimate({"cam": image})[0]
+    assert transform_errors_np(small.pose, obj)[0] > 0.05
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 35.0, 50.0])
+def test_depth_fixes_a_small_marker(tilt_deg: float) -> None:
+    """A 2 cm marker 0.8 m away is 12-15 pixels across: from its corners alone it is placed 3-10 cm off
+    (a quarter pixel of corner error is 2% of its size, and IPPE's mirrored pose wins at some angles);
+    the depth on it gives its plane, and that plane picks the right one of IPPE's two poses."""
+    obj = transform(np.deg2rad([tilt_deg, 10.0, 20.0]), (0.05, 0.04, 0.02))
+    image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT, 0.02)
+    est = MarkerEstimator(markers(0.02), calibration())
+    corners_only = est.estimate({"cam": image})[0]
+    with_depth = est.estimate({"cam": image}, depths={"cam": depth_mm})[0]
+    assert transform_errors_np(corners_only.pose, obj)[0] > 0.01
+    err_m, err_deg = transform_errors_np(with_depth.pose, obj)
+    assert err_m < 0.002 and err_deg < 2.5, (err_m, err_deg)
+
+
+def test_marker_hidden_or_another_id_is_not_seen() -> None:
+    obj = transform((0, 0, 0), (0.0, 0.0, 0.02))
+    image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT)
+    other = parse_markers({"objects": [{"marker_id": 4, "size_m": 0.05}]})
+    assert MarkerEstimator(other, calibration()).estimate({"cam": image}) == [None]
+    # something nearer than the sticker (a gripper over it) hides it in the image
+    depth = plane_depth(obj @ MARKER_ON_OBJECT)
+    depth[:, :] = 0.3
+    hidden, shown = draw_sticker(np.full((480, 640, 3), 90, np.uint8), depth, K, CAM_TO_BASE, obj @ MARKER_ON_OBJECT,
+                                 marker_image("DICT_4X4_50", 3), sticker_side_m("DICT_4X4_50", 0.05))  # fmt: skip
+    assert shown == 0 and MarkerEstimator(markers(), calibration()).estimate({"cam": hidden}) == [None]
+    with pytest.raises(ValueError, match="calibration 640x480"):
+        MarkerEstimator(markers(), calibration()).estimate({"cam": image[:240]})
+
+
+@pytest.mark.parametrize(
+    "entry, match",
+    [({"marker_id": 1}, "size_m"), ({"marker_id": 1, "size_m": 40}, "metres"),
+     ({"marker_id": 1, "size_m": 0.04, "marker_to_object": np.diag([1, 1, -1, 1]).tolist()}, "rigid")],
+)  # fmt: skip
+def test_markers_file_errors(entry: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        parse_markers({"objects": [entry]})
+    with pytest.raises(ValueError, match="unknown marker dictionary"):
+        parse_markers({"dictionary": "DICT_5X5", "objects": [{"marker_id": 1, "size_m": 0.04}]})
+
+
+def _rotating(n: int) -> np.ndarray:
+    return np.stack([transform((0, 0, 0.05 * t), (0.01 * t, 0.0, 0.1)) for t in range(n)])
+
+
+def test_fill_gaps_interpolates_holds_and_refuses() -> None:
+    truth = _rotating(12)
+    good = np.ones(12, bool)
+    good[[0, 4, 5, 6, 11]] = False
+    track = truth.copy()
+    track[~good] = np.eye(4)  # what a failed frame holds: nothing to trust
+    filled = fill_gaps(track, good, max_gap=3)
+    # constant motion: SE(3) interpolation over the gap gives it back exactly
+    err_m, err_deg = transform_errors_np(filled.poses[4:7], truth[4:7])
+    assert err_m.max() < 1e-9 and err_deg.max() < 1e-6
+    assert filled.source[4:7] == ["interpolated"] * 3 and filled.source[0] == filled.source[11] == "held"
+    np.testing.assert_allclose(filled.poses[0], truth[1])
+    assert filled.gaps == [(0, 0), (4, 6), (11, 11)]
+    with pytest.raises(LabelGapError, match=r"frames 4-6 have no pose"):
+        fill_gaps(track, good, max_gap=2)
+    with pytest.raises(LabelGapError, match="no frame has a pose"):
+        fill_gaps(track, np.zeros(12, bool), max_gap=100)
+
+
+def test_smoothing_keeps_a_steady_motion_and_averages_noise() -> None:
+    truth = _rotating(30)
+    rng = np.random.default_rng(0)
+    noisy = truth.copy()
+    noisy[:, :3, 3] += rng.normal(0, 0.002, (30, 3))
+    good = np.ones(30, bool)
+    smoothed = smooth(noisy, good, 7)
+    inner = slice(3, 27)  # a centred window biases nothing where it is whole
+    raw_err = transform_errors_np(noisy[inner], truth[inner])[0].mean()
+    assert transform_errors_np(smoothed[inner], truth[inner])[0].mean() < 0.6 * raw_err
+    np.testing.assert_allclose(smooth(truth, good, 7)[inner], truth[inner], atol=1e-9)
+    with pytest.raises(ValueError, match="odd"):
+        smooth(truth, good, 4)
+
+
+BOX = (0.08, 0.05, 0.04)
+
+
+def box_model():
+    import trimesh
+
+    return model_from_mesh(trimesh.creation.box(extents=BOX), "box", 3000)
+
+
+def box_scene(pose: np.ndarray, table: bool = True) -> np.ndarray:
+    """What the camera above sees: the box's faces that look at it, and the table around it."""
+    import trimesh
+
+    mesh = trimesh.creation.box(extents=BOX)
+    pts, faces = trimesh.sample.sample_surface_even(mesh, 20000, seed=1)
+    normals = mesh.face_normals[faces] @ pose[:3, :3].T
+    pts = pts @ pose[:3, :3].T + pose[:3, 3]
+    visible = np.einsum("ij,ij->i", normals, CAM_TO_BASE[:3, 3] - pts) > 0
+    parts = [pts[visible]]
+    if table:
+        g = np.stack(np.meshgrid(np.linspace(-0.3, 0.3, 150), np.linspace(-0.3, 0.3, 150)), -1).reshape(-1, 2)
+        parts.append(np.column_stack([g, np.zeros(len(g))]))
+    return np.concatenate(parts)
+
+
+def test_tracker_converges_from_a_near_start_and_flags_bad_ones() -> None:
+    truth = transform((0.0, 0.0, 0.4), (0.02, -0.03, BOX[2] / 2))
+    scene = box_scene(truth)
+    tracker = DepthTracker(box_model(), [(CAM_TO_BASE, K)], TrackSettings())
+    start = truth @ transform((0.0, 0.0, np.deg2rad(4.0)), (0.006, -0.004, 0.003))
+    pose, q = tracker.step(scene, start)
+    err_m, err_deg = transform_errors_np(pose, truth)
+    assert q.ok, q.reason
+    assert err_m < 0.001 and err_deg < 0.5
+    assert q.coverage > 0.8
+    # a start 10 cm off finds the table under the model, which fits but leaves the model's top unseen
+    far, q_far = DepthTracker(box_model(), [(CAM_TO_BASE, K)]).step(
+        scene, truth @ transform(t=(0.1, 0.0, 0.0))
+    )
+    assert not q_far.ok, (q_far, transform_errors_np(far, truth))
+    # the object gone from the view: flagged, never a pose invented from the table
+    _, q_gone = tracker.step(box_scene(truth, table=True)[len(box_scene(truth, table=False)) :], truth)
+    assert not q_gone.ok and ("out of view" in q_gone.reason or "covers" in q_gone.reason)
+
+
+def test_mesh_units_are_checked(tmp_path) -> None:
+    import trimesh
+
+    mesh = trimesh.creation.box(extents=[80.0, 50.0, 40.0])  # millimetres, as CAD exports them
+    path = tmp_path / "box.stl"
+    mesh.export(path)
+    with pytest.raises(ValueError, match="mesh_unit_m.*0.001"):
+        load_object_model(path)
+    model = load_object_model(path, unit_m=0.001)
+    np.testing.assert_allclose(model.points.max(0) - model.points.min(0), BOX, atol=1e-3)

@@ -18,7 +18,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("envs",),  # the env types (observation builder + task tables)
     ("data",),  # writer, recorder, converters, data windows
     ("policies",),  # the policy types
-    ("diagnostics",),  # pose diagnostics over a policy and an env
+    ("diagnostics", "animation", "labels"),  # pose diagnostics; episode animations; the pose labeller
     ("cli",),  # the commands
 )
 MAX_LINES = 450

@@ -37,9 +37,16 @@ from lerobot_ximitator.data.writer import (
 )
 from lerobot_ximitator.features import CALIBRATION_FILE, MARKERS_FILE, OBJECT_POSE, OBJECTS_FILE
 from lerobot_ximitator.labels.markers import MarkerEstimator, MarkerObservation, load_markers
+from lerobot_ximitator.labels.report import (
+    LabelSummary,
+    error_summary,
+    errors_per_frame,
+    plot_episode,
+    quality_dict,
+    summary_of,
+)
 from lerobot_ximitator.labels.tracking import (
     DepthTracker,
-    TrackQuality,
     TrackSettings,
     load_object_model,
     load_objects_file,
@@ -48,7 +55,7 @@ from lerobot_ximitator.labels.tracking import (
 from lerobot_ximitator.labels.trajectory import LabelGapError, fill_gaps, smooth
 from lerobot_ximitator.observation.depth import DEPTH_SUFFIX, CloudSettings, DepthCloudMaker
 from lerobot_ximitator.observation.settings import dataset_info
-from lerobot_ximitator.pose import POSE_DIM, pose9d_from_matrix_np, pose9d_to_matrix_np, transform_errors_np
+from lerobot_ximitator.pose import POSE_DIM, pose9d_from_matrix_np, transform_errors_np
 
 METHODS = ("marker", "track")
 IMAGES = "observation.images"
@@ -122,17 +129,6 @@ class EpisodeLabels:
     poses: np.ndarray
     objects: list[dict[str, Any]]
     error: str | None = None
-
-
-def _quality_dict(q: TrackQuality | MarkerObservation | None, reason: str = "") -> dict[str, Any]:
-    if isinstance(q, TrackQuality):
-        return {"ok": q.ok, "reason": q.reason, "inliers": q.inliers, "support": round(q.support, 4),
-                "coverage": round(q.coverage, 4), "rmse_mm": round(q.rmse_m * 1000, 3) if np.isfinite(q.rmse_m) else None,
-                "step_mm": round(q.step_m * 1000, 3), "step_deg": round(q.step_deg, 3), **q.extra}  # fmt: skip
-    if isinstance(q, MarkerObservation):
-        return {"ok": True, "reprojection_px": round(q.reprojection_px, 4), "side_px": round(q.side_px, 2),
-                "cameras": q.cameras}  # fmt: skip
-    return {"ok": False, "reason": reason}
 
 
 class PoseLabeller:
@@ -267,7 +263,7 @@ class PoseLabeller:
                 for k in range(n):
                     if seen[k] is not None:
                         raw[t, k], good[t, k], previous[k] = seen[k].pose, True, seen[k].pose
-                    quality[k].append(_quality_dict(seen[k], "marker not seen"))
+                    quality[k].append(quality_dict(seen[k], "marker not seen"))
                 continue
             depths = {c: item[f"{IMAGES}.{c}{DEPTH_SUFFIX}"].numpy() for c in self.depth_cameras}
             scene = np.concatenate([self.maker.camera_points(c, d) for c, d in depths.items()])
@@ -277,7 +273,7 @@ class PoseLabeller:
                     given = self.initial_poses.get(episode)
                     start = given[k] if given is not None and t == 0 else (seen[k].pose if seen[k] else None)
                     if start is None:
-                        quality[k].append(_quality_dict(None, "no initial pose yet (marker not seen)"))
+                        quality[k].append(quality_dict(None, "no initial pose yet (marker not seen)"))
                         continue
                 since = t - last_good[k] if last_good[k] >= 0 else 1  # the object moves on while lost
                 # two good frames in a row: also try their motion carried on
@@ -299,7 +295,7 @@ class PoseLabeller:
                 if q.ok:
                     before[k] = previous[k] if last_good[k] == t - 1 else None
                     raw[t, k], good[t, k], previous[k], last_good[k] = pose, True, pose, t
-                quality[k].append(_quality_dict(q))
+                quality[k].append(quality_dict(q))
         poses = raw.copy()
         objects, errors = [], []
         for k in range(n):
@@ -322,60 +318,6 @@ class PoseLabeller:
 
 
 # -- the whole dataset -------------------------------------------------------------------
-
-
-@dataclass
-class LabelSummary:
-    root: Path | None
-    report_dir: Path
-    episodes: int
-    frames: int
-    wall_s: float
-    errors_vs_existing: dict[str, float] | None = None
-
-    def format(self) -> str:
-        lines = [f"Labelled {self.episodes} episodes, {self.frames} frames in {self.wall_s:.1f} s -> {self.root}",
-                 f"  report: {self.report_dir}"]  # fmt: skip
-        if self.errors_vs_existing:
-            e = self.errors_vs_existing
-            lines.append(f"  against the poses replaced: median {e['median_mm']:.1f} mm / {e['median_deg']:.2f} deg, "
-                         f"p90 {e['p90_mm']:.1f} mm / {e['p90_deg']:.2f} deg")  # fmt: skip
-        return "\n".join(lines)
-
-
-def error_summary(labels: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    """Median / p90 / max translation (mm) and rotation (deg) errors of (N, 9n) labels against (N, 9n) poses."""
-    trans, rot = transform_errors_np(pose9d_to_matrix_np(labels), pose9d_to_matrix_np(truth))
-    return _summary_of(np.stack([trans.reshape(-1) * 1000.0, rot.reshape(-1)], axis=1))
-
-
-def plot_episode(labels: EpisodeLabels, path: Path) -> None:
-    """Quality over the episode, one row per object, flagged frames shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = len(labels.objects)
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.4 * n), squeeze=False)
-    for k, (ax, obj) in enumerate(zip(axes[:, 0], labels.objects, strict=True)):
-        q = obj["quality"]
-        for key, style in (("rmse_mm", "tab:blue"), ("reprojection_px", "tab:purple")):
-            values = [np.nan if e.get(key) is None else e[key] for e in q]
-            if not np.isnan(values).all():
-                ax.plot(values, color=style, label=key)
-        for key, style in (("coverage", "tab:green"), ("support", "tab:orange")):
-            values = [e.get(key, np.nan) for e in q]
-            if not np.isnan(values).all():
-                ax.plot(values, color=style, label=key)
-        for f in obj["flagged"]:
-            ax.axvspan(f["frame"] - 0.5, f["frame"] + 0.5, color="red", alpha=0.2, lw=0)
-        ax.set(title=f"episode {labels.episode}, object {k}: {obj['measured']}/{obj['frames']} measured "
-                     f"(red: flagged)", xlabel="frame")  # fmt: skip
-        ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, list[EpisodeLabels], Any]:
@@ -418,8 +360,10 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
             [np.array([f["ok"] for f in obj["quality"]]) for e in episodes for obj in e.objects]
         )
         if measured.any():  # the measured frames only (no interpolated / held ones)
-            per_frame = np.concatenate([_errors_per_frame(labels, truth, labeller, e) for e in episodes])
-            report["errors_vs_existing_measured"] = _summary_of(per_frame[measured])
+            per_frame = np.concatenate(
+                [errors_per_frame(labels, truth, labeller.episode_range(e.episode)) for e in episodes]
+            )
+            report["errors_vs_existing_measured"] = summary_of(per_frame[measured])
             # what a lost track that went unflagged would show: a measured frame off by over 1 cm / 5 deg
             bad = measured & ((per_frame[:, 0] > 10.0) | (per_frame[:, 1] > 5.0))
             report["errors_vs_existing_measured"]["over_1cm_or_5deg"] = int(bad.sum())
@@ -431,25 +375,8 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
     return labels, episodes, ds
 
 
-def _errors_per_frame(
-    labels: np.ndarray, truth: np.ndarray, labeller: PoseLabeller, e: EpisodeLabels
-) -> np.ndarray:
-    """(T * n, 2): per frame and object (object-major, as the report lists them), error in mm and deg."""
-    frames = labeller.episode_range(e.episode)
-    trans, rot = transform_errors_np(pose9d_to_matrix_np(labels[frames.start : frames.stop]),
-                                     pose9d_to_matrix_np(truth[frames.start : frames.stop]))  # fmt: skip
-    return np.stack([trans.T.reshape(-1) * 1000.0, rot.T.reshape(-1)], axis=1)
-
-
-def _summary_of(errors: np.ndarray) -> dict[str, float]:
-    mm, deg = errors[:, 0], errors[:, 1]
-    return {"median_mm": float(np.median(mm)), "p90_mm": float(np.percentile(mm, 90)), "max_mm": float(mm.max()),
-            "median_deg": float(np.median(deg)), "p90_deg": float(np.percentile(deg, 90)), "max_deg": float(deg.max()),
-            "frames": int(len(mm))}  # fmt: skip
-
-
 def _animate(labeller: PoseLabeller, result: EpisodeLabels, path: Path) -> None:
-    from lerobot_ximitator.cli.viz import EpisodeData, EpisodeVizConfig, animate_episode
+    from lerobot_ximitator.animation import EpisodeData, animate
 
     if labeller.maker is None:
         return  # marker labels of a dataset without depth: nothing to draw the cloud from
@@ -464,8 +391,10 @@ def _animate(labeller: PoseLabeller, result: EpisodeLabels, path: Path) -> None:
     poses = pose9d_from_matrix_np(result.poses[..., :3, :3], result.poses[..., :3, 3]).reshape(
         len(clouds), -1
     )
-    animate_episode(EpisodeData(np.stack(clouds)[..., :3], poses, None, None, f"episode {result.episode} labels"),
-                    EpisodeVizConfig(output=str(path), stride=2, axis_length=0.05))  # fmt: skip
+    title = f"episode {result.episode}: labels"
+    animate(
+        EpisodeData(np.stack(clouds)[..., :3], poses, None, None, title), path, stride=2, axis_length=0.05
+    )
 
 
 def label_poses(cfg: LabelPosesConfig) -> LabelSummary:

@@ -31,26 +31,26 @@ def transform(rotvec=(0, 0, 0), t=(0, 0, 0)) -> np.ndarray:
     return out
 
 
-def calibration() -> dict[str, CameraCalibration]:
+def calibration(cam_to_base: np.ndarray = CAM_TO_BASE, name: str = "cam") -> dict[str, CameraCalibration]:
     return {
-        "cam": CameraCalibration(
-            K.width, K.height, K.fx, K.fy, K.cx, K.cy, CAM_TO_BASE.tolist(), 0.001, "cam"
-        )
+        name: CameraCalibration(K.width, K.height, K.fx, K.fy, K.cx, K.cy, cam_to_base.tolist(), 0.001, name)
     }
 
 
-def plane_depth(marker_to_base: np.ndarray) -> np.ndarray:
+def plane_depth(marker_to_base: np.ndarray, cam_to_base: np.ndarray = CAM_TO_BASE) -> np.ndarray:
     """Depth (m) of the infinite plane through the marker, seen by the test camera."""
-    cam = np.linalg.inv(CAM_TO_BASE) @ marker_to_base
+    cam = np.linalg.inv(cam_to_base) @ marker_to_base
     n, p = cam[:3, 2], cam[:3, 3]
     rays = K.rays().reshape(K.height, K.width, 3)
     return (n @ p) / (rays @ n)
 
 
-def scene_with_marker(marker_to_base: np.ndarray, size_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    depth = plane_depth(marker_to_base)
+def scene_with_marker(
+    marker_to_base: np.ndarray, size_m: float = 0.05, cam_to_base: np.ndarray = CAM_TO_BASE
+) -> tuple[np.ndarray, np.ndarray]:
+    depth = plane_depth(marker_to_base, cam_to_base)
     grey = np.full((K.height, K.width, 3), 90, np.uint8)
-    image, shown = draw_sticker(grey, depth, K, CAM_TO_BASE, marker_to_base, marker_image("DICT_4X4_50", 3),
+    image, shown = draw_sticker(grey, depth, K, cam_to_base, marker_to_base, marker_image("DICT_4X4_50", 3),
                                 sticker_side_m("DICT_4X4_50", size_m))  # fmt: skip
     assert shown > 100
     return image, np.rint(depth * 1000).astype(np.uint16)
@@ -96,6 +96,30 @@ def test_depth_fixes_a_small_marker(tilt_deg: float) -> None:
     assert transform_errors_np(corners_only.pose, obj)[0] > 0.01
     err_m, err_deg = transform_errors_np(with_depth.pose, obj)
     assert err_m < 0.002 and err_deg < 2.5, (err_m, err_deg)
+
+
+def test_two_cameras_are_fused_and_one_is_enough() -> None:
+    obj = transform(np.deg2rad([20.0, 10.0, 20.0]), (0.05, 0.04, 0.02))
+    side = (
+        transform(np.deg2rad([0.0, 35.0, 0.0]), (0.3, 0.0, 0.0)) @ CAM_TO_BASE
+    )  # a second camera, to the side
+    views = {
+        "top": scene_with_marker(obj @ MARKER_ON_OBJECT),
+        "side": scene_with_marker(obj @ MARKER_ON_OBJECT, cam_to_base=side),
+    }
+    est = MarkerEstimator(markers(), {**calibration(name="top"), **calibration(side, "side")})
+    both = est.estimate({n: v[0] for n, v in views.items()}, depths={n: v[1] for n, v in views.items()})[0]
+    assert sorted(both.cameras) == ["side", "top"]
+    err_m, err_deg = transform_errors_np(both.pose, obj)
+    assert err_m < 0.0015 and err_deg < 1.0, (err_m, err_deg)
+    blank = np.full((480, 640, 3), 90, np.uint8)  # the marker out of one camera's view
+    one = est.estimate({"top": blank, "side": views["side"][0]}, depths={"side": views["side"][1]})[0]
+    assert one.cameras == ["side"] and transform_errors_np(one.pose, obj)[0] < 0.002
+    # a camera whose calibration is wrong by 2 cm moves the fused pose (each view counts)
+    wrong = transform(t=(0.02, 0.0, 0.0)) @ side
+    bad = MarkerEstimator(markers(), {**calibration(name="top"), **calibration(wrong, "side")})
+    fused = bad.estimate({n: v[0] for n, v in views.items()})[0]
+    assert transform_errors_np(fused.pose, obj)[0] > 0.004
 
 
 def test_marker_hidden_or_another_id_is_not_seen() -> None:

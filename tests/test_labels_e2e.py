@@ -60,7 +60,9 @@ def test_labels_match_the_simulator(
     fetch_rgbd: Path, tmp_path: Path, method: str, goal_mm: float, goal_deg: float
 ):
     out = tmp_path / method
-    proc = label(fetch_rgbd, out, method, "--replace_existing=true", "--max_gap=3")
+    proc = label(
+        fetch_rgbd, out, method, "--replace_existing=true", "--max_gap=3", f"--animate={str(method == 'track').lower()}"
+    )
     assert "against the poses replaced" in proc.stdout
     report = json.loads((Path(f"{out}.report") / "report.json").read_text())
     obj = report["episodes"][0]["objects"][0]
@@ -75,6 +77,8 @@ def test_labels_match_the_simulator(
     assert (trans[measured] < 0.01).all() and (rot[measured] < 5.0).all(), (trans.max(), rot.max())
     assert report["errors_vs_existing_measured"]["over_1cm_or_5deg"] == 0
     assert (Path(f"{out}.report") / "episode_000000.png").is_file()
+    if method == "track":  # the depth cloud with the labels' axes
+        assert (Path(f"{out}.report") / "episode_000000.gif").stat().st_size > 10_000
     # the rest of the dataset is the recording's
     a, b = LeRobotDataset("a", root=fetch_rgbd), LeRobotDataset("b", root=out)
     assert set(a.meta.features) == set(b.meta.features)

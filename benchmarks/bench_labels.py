@@ -49,10 +49,13 @@ def main() -> None:
         "--max_gap", type=int, default=1000, help="fill every gap: the errors are on measured frames"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/labels.txt"))
+    parser.add_argument("--only", default="", help="run the objects whose name contains this only")
     args = parser.parse_args()
     rows, raw = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, record_args in CASES.items():
+            if args.only not in name:
+                continue
             data = Path(tmp) / f"rec_{len(raw)}"
             run([str(BIN / "lerobot-ximitator-record"), *record_args, f"--num_episodes={args.episodes}", "--obs.depth=true",
                  "--sticker.enabled=true", "--dataset.image_mode=video", f"--dataset.root={data}",

@@ -261,9 +261,16 @@ class PoseLabeller:
             marker_obs.append(seen)
             if cfg.method == "marker":
                 for k in range(n):
-                    if seen[k] is not None:
-                        raw[t, k], good[t, k], previous[k] = seen[k].pose, True, seen[k].pose
-                    quality[k].append(quality_dict(seen[k], "marker not seen"))
+                    entry = quality_dict(seen[k], "marker not seen")
+                    if seen[k] is not None and previous[k] is not None:  # a jump: a misread marker
+                        since = t - last_good[k]
+                        step_m, step_deg = (float(v) for v in transform_errors_np(seen[k].pose, previous[k]))
+                        if step_m > cfg.track.max_step_m * since or step_deg > cfg.track.max_step_deg * since:
+                            entry = quality_dict(None, f"marker pose jumped {step_m * 100:.1f} cm / {step_deg:.1f} deg "
+                                                       f"in {since} frame(s)")  # fmt: skip
+                    if entry["ok"]:
+                        raw[t, k], good[t, k], previous[k], last_good[k] = seen[k].pose, True, seen[k].pose, t
+                    quality[k].append(entry)
                 continue
             depths = {c: item[f"{IMAGES}.{c}{DEPTH_SUFFIX}"].numpy() for c in self.depth_cameras}
             scene = np.concatenate([self.maker.camera_points(c, d) for c, d in depths.items()])

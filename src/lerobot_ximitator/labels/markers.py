@@ -252,6 +252,7 @@ def refine_with_depth(
     pts = np.stack(
         [(cols[ok] - calib.cx) / calib.fx * z[ok], (rows[ok] - calib.cy) / calib.fy * z[ok], z[ok]], 1
     )
+    total = len(pts)
     for _ in range(2):
         origin = pts.mean(axis=0)
         normal = np.linalg.svd(pts - origin, full_matrices=False)[2][2]
@@ -259,6 +260,8 @@ def refine_with_depth(
         if near.sum() < min_pixels:
             return None
         pts = pts[near]
+    if len(pts) < 0.7 * total:
+        return None  # the square's depth is not one plane: something covers part of it, or it is no marker
     origin = pts.mean(axis=0)
     normal = np.linalg.svd(pts - origin, full_matrices=False)[2][2]
     if normal @ origin > 0:

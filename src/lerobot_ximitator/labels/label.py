@@ -75,6 +75,9 @@ class LabelPosesConfig:
             frame; episodes it lacks start where their marker is first seen.
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
+        max_marker_step_m, max_marker_step_deg: ``marker``: a pose that moved more than this per frame
+            since the last measured one is flagged (a misread marker: IPPE's mirrored pose, a marker half
+            covered). Generous on purpose: a lifted block moves 4-5 cm per frame at Fetch's 25 Hz.
         max_marker_offset_m, max_marker_offset_deg: ``track`` with markers: a frame whose tracked pose and
             marker pose differ by more is flagged (one of the two is wrong).
         max_gap: longest run of frames without a pose that is filled (longer: refused).
@@ -99,6 +102,8 @@ class LabelPosesConfig:
     objects: str | None = None
     initial_poses: str | None = None
     marker_depth: bool = True
+    max_marker_step_m: float = 0.1
+    max_marker_step_deg: float = 30.0
     max_marker_offset_m: float = 0.01
     max_marker_offset_deg: float = 5.0
     max_gap: int = 5
@@ -265,7 +270,10 @@ class PoseLabeller:
                     if seen[k] is not None and previous[k] is not None:  # a jump: a misread marker
                         since = t - last_good[k]
                         step_m, step_deg = (float(v) for v in transform_errors_np(seen[k].pose, previous[k]))
-                        if step_m > cfg.track.max_step_m * since or step_deg > cfg.track.max_step_deg * since:
+                        if (
+                            step_m > cfg.max_marker_step_m * since
+                            or step_deg > cfg.max_marker_step_deg * since
+                        ):
                             entry = quality_dict(None, f"marker pose jumped {step_m * 100:.1f} cm / {step_deg:.1f} deg "
                                                        f"in {since} frame(s)")  # fmt: skip
                     if entry["ok"]:

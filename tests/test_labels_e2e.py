@@ -61,7 +61,12 @@ def test_labels_match_the_simulator(
 ):
     out = tmp_path / method
     proc = label(
-        fetch_rgbd, out, method, "--replace_existing=true", "--max_gap=3", f"--animate={str(method == 'track').lower()}"
+        fetch_rgbd,
+        out,
+        method,
+        "--replace_existing=true",
+        "--max_gap=3",
+        f"--animate={str(method == 'track').lower()}",
     )
     assert "against the poses replaced" in proc.stdout
     report = json.loads((Path(f"{out}.report") / "report.json").read_text())

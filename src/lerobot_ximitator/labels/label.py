@@ -38,6 +38,7 @@ from lerobot_ximitator.data.writer import (
 from lerobot_ximitator.features import CALIBRATION_FILE, MARKERS_FILE, OBJECT_POSE, OBJECTS_FILE
 from lerobot_ximitator.labels.markers import MarkerEstimator, MarkerObservation, load_markers
 from lerobot_ximitator.labels.report import (
+    EpisodeLabels,
     LabelSummary,
     error_summary,
     errors_per_frame,
@@ -76,8 +77,8 @@ class LabelPosesConfig:
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
         max_marker_step_m, max_marker_step_deg: ``marker``: a pose that moved more than this per frame
-            since the last measured one is flagged (a misread marker: IPPE's mirrored pose, a marker half
-            covered). Generous on purpose: a lifted block moves 4-5 cm per frame at Fetch's 25 Hz.
+            since the last measured one is flagged (a misread marker); generous: a lifted block moves 4-5 cm
+            per frame at Fetch's 25 Hz.
         max_marker_offset_m, max_marker_offset_deg: ``track`` with markers: a frame whose tracked pose and
             marker pose differ by more is flagged (one of the two is wrong).
         max_gap: longest run of frames without a pose that is filled (longer: refused).
@@ -126,16 +127,6 @@ class LabelPosesConfig:
             raise ValueError("need max_gap >= 0, an odd smooth_window >= 1 and pixel_stride >= 1")
 
 
-@dataclass
-class EpisodeLabels:
-    """One episode's labels: poses (T, n, 4, 4) and, per object, its report entry."""
-
-    episode: int
-    poses: np.ndarray
-    objects: list[dict[str, Any]]
-    error: str | None = None
-
-
 class PoseLabeller:
     """Labels the episodes of one dataset (see the module doc); :meth:`label_episode` does one.
 
@@ -174,7 +165,7 @@ class PoseLabeller:
             existing = int(self.features[OBJECT_POSE]["shape"][0]) // POSE_DIM
             if n is not None and n != existing:
                 raise ValueError(
-                    f"the markers file lists {n} objects, the dataset's {OBJECT_POSE} holds {existing}"
+                    f"the markers file lists {n} objects, the dataset's {OBJECT_POSE} {existing}"
                 )
             n = existing if n is None else n
         return n or 0

@@ -14,6 +14,16 @@ from lerobot_ximitator.pose import pose9d_to_matrix_np, transform_errors_np
 
 
 @dataclass
+class EpisodeLabels:
+    """One episode's labels: poses (T, n, 4, 4) and, per object, its report entry."""
+
+    episode: int
+    poses: np.ndarray
+    objects: list[dict[str, Any]]
+    error: str | None = None
+
+
+@dataclass
 class LabelSummary:
     root: Path | None
     report_dir: Path
@@ -49,7 +59,7 @@ def error_summary(labels: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     return summary_of(np.stack([trans.reshape(-1) * 1000.0, rot.reshape(-1)], axis=1))
 
 
-def plot_episode(labels: Any, path: Path) -> None:
+def plot_episode(labels: EpisodeLabels, path: Path) -> None:
     """Quality over the episode, one row per object, flagged frames shaded."""
     import matplotlib
 

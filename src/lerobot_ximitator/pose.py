@@ -251,7 +251,9 @@ def check_rigid_np(transform: np.ndarray, what: str = "transform") -> None:
     """Raise ValueError (naming ``what``) unless ``transform`` is a finite 4x4 rigid transform."""
     t = np.asarray(transform, dtype=np.float64)
     if t.shape != (4, 4) or not np.isfinite(t).all():
-        raise ValueError(f"{what} must be a 4x4 matrix of finite numbers, got shape {t.shape}")
+        raise ValueError(
+            f"{what} must be a 4x4 matrix of finite numbers, got {np.asarray(transform).tolist()!r}"
+        )
     r = t[:3, :3]
     if (
         not np.allclose(r @ r.T, np.eye(3), atol=1e-4)
@@ -259,7 +261,8 @@ def check_rigid_np(transform: np.ndarray, what: str = "transform") -> None:
         or not np.allclose(t[3], [0, 0, 0, 1])
     ):
         raise ValueError(
-            f"{what} must be rigid: an orthonormal rotation (det +1) in the top-left 3x3, last row 0 0 0 1"
+            f"{what} must be a rigid transform (an orthonormal rotation with det +1 in the top-left 3x3, "
+            f"last row 0 0 0 1), got {t.tolist()!r}"
         )
 
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from lerobot_ximitator.observation.camera import Intrinsics, crop_mask, depth_to_points
 from lerobot_ximitator.observation.sampling import sample_indices
+from lerobot_ximitator.pose import check_rigid_np
 
 DEPTH_SUFFIX = "_depth"
 """LeRobot names a depth camera's image ``<camera>_depth`` (``RealSenseCameraConfig(use_depth=True)``)."""
@@ -77,21 +78,7 @@ class CameraCalibration:
     color: str | None = None
 
     def __post_init__(self) -> None:
-        t = np.asarray(self.camera_to_base, dtype=np.float64)
-        if t.shape != (4, 4) or not np.isfinite(t).all():
-            raise ValueError(
-                f"camera_to_base must be a 4x4 matrix of finite numbers, got {self.camera_to_base!r}"
-            )
-        r = t[:3, :3]
-        if (
-            not np.allclose(r @ r.T, np.eye(3), atol=1e-4)
-            or np.linalg.det(r) < 0
-            or not np.allclose(t[3], [0, 0, 0, 1])
-        ):
-            raise ValueError(
-                "camera_to_base must be a rigid transform (an orthonormal rotation with det +1 in the top-left "
-                f"3x3, last row 0 0 0 1), got {self.camera_to_base!r}"
-            )
+        check_rigid_np(self.camera_to_base, "camera_to_base")
         if (
             self.width < 1
             or self.height < 1

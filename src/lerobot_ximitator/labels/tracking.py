@@ -121,8 +121,8 @@ class TrackSettings:
     Attributes:
         start_distance_m, final_distance_m: the correspondence distance shrinks from the first to the
             second over the iterations. A generous start pulls in a pose a few cm off, but also the
-            surfaces around the object: from the true pose of MetaWorld's door, set flush in its frame,
-            3 cm -> 4 mm drifted 4.8 cm, 1.5 cm -> 2 mm stays within 0.1 mm. Each frame starts from the
+            surfaces around the object (tried once by hand from the true pose of MetaWorld's door, set
+            flush in its frame: 3 cm -> 4 mm drifted by cm, 1.5 cm -> 2 mm did not). Each frame starts from the
             previous two frames' motion carried on (:func:`predict_pose`), so the start can be small.
         iterations: point-to-plane steps per frame.
         crop_margin_m: scene points within the model's bounding sphere plus this are registered.
@@ -265,8 +265,8 @@ class DepthTracker:
             if keep.sum() < 6:
                 return np.linalg.inv(base_to_obj), int(keep.sum()), float("nan")
             # Cauchy weights at the final distance's scale: pairs from other surfaces close to the
-            # object (a gripper at the handle) pull little once most pairs fit (measured on the door:
-            # without them, 1.2 cm / 1.7 deg of drift from the true pose while the gripper held it)
+            # object (a gripper at the handle) pull less once most pairs fit. They do not remove that
+            # pull: a gripper touching the door's handle still moved the fit ~5 mm (docs/labels.md)
             w = 1.0 / (1.0 + (d[keep] / s.final_distance_m) ** 2)
             x = _skew_solve(q[keep], mdl.points[idx[keep]], mdl.normals[idx[keep]], w)
             base_to_obj = _small_motion(x) @ base_to_obj

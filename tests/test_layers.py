@@ -14,7 +14,13 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "lerobot_ximitator"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("features", "pose", "threads", "mujoco_gl", "stats"),  # names and maths, no package imports
     ("observation", "encoders"),  # observations; the point-cloud encoders
-    ("core", "processing", "depth_step", "cards"),  # the shared X- core; processor steps; Hub card text
+    (
+        "core",
+        "processing",
+        "depth_step",
+        "cards",
+        "eval_check",
+    ),  # the shared X- core; processor steps; Hub card text
     ("envs",),  # the env types (observation builder + task tables)
     ("data",),  # writer, recorder, converters, data windows
     ("policies",),  # the policy types

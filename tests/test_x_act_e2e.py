@@ -101,7 +101,11 @@ def test_eval_without_a_trained_camera_is_a_clear_error(checkpoint, tmp_path):
             "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1"]  # fmt: skip
     proc = run([*args, f"--output_dir={tmp_path / 'eval'}"], ok=False)
     assert proc.returncode != 0
-    assert "x_act needs 'observation.images.gripperPOV'" in proc.stderr + proc.stdout
+    out = proc.stderr + proc.stdout
+    # refused before the policy is made (eval_check), naming the camera and the settings that differ
+    assert "x_act checkpoint does not fit --env.type=x_metaworld" in out
+    assert "observation.images.gripperPOV: trained on (3, 64, 64), the env does not give it" in out
+    assert "--env.obs.cameras: trained with ['corner2', 'gripperPOV'], env has ['corner2']" in out
 
 
 @pytest.mark.slow

@@ -74,12 +74,20 @@ def _flag_value(value: Any) -> str:
     return str(value)
 
 
+def takes_obs_settings(env_type: str | None) -> bool:
+    """Whether ``--env.type=env_type`` is one of this package's (``x_*``: ``--env.obs.*``, true poses in
+    ``info``) rather than one of LeRobot's own (``metaworld``, ``aloha``: fixed features). None: ours."""
+    return env_type is None or env_type.startswith("x_")
+
+
 def env_obs_flags(sidecar: dict[str, Any]) -> list[str]:
     """The ``--env.obs.*`` flags that rebuild a recording's observation settings in the eval env.
 
     The preset the recording started from, plus every field whose recorded value differs from it
     (e.g. ``--env.obs.num_points=512``): the policy refuses an env whose settings differ.
     """
+    if not takes_obs_settings(sidecar.get("env_type")):
+        return []  # LeRobot's own env types have fixed features and no --env.obs
     preset = sidecar.get("obs_preset") or "default"
     flags = [f"--env.obs.preset={preset}"]
     recorded = sidecar.get("obs")
@@ -196,6 +204,7 @@ def build_model_card(
         env_type=env_type,
         env_task=tasks[0] if tasks else None,
         env_flags=" ".join(env_obs_flags(sidecar)) if sidecar else "",
+        pose_eval_env=takes_obs_settings(env_type),
         results=eval_summary(eval_info) if eval_info else [],
     )
     template = files("lerobot_ximitator").joinpath("templates/model_card.md").read_text(encoding="utf-8")
@@ -220,6 +229,8 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
     )
     env = sidecar.get("env_type", "x_metaworld")
     flags = " ".join(env_obs_flags(sidecar)) if sidecar else ""
+    stock_env = not takes_obs_settings(env)  # LeRobot's own env layout: images and state, no cloud
+    policy = "x_act" if stock_env else "x_dp3"
     source = sidecar.get("source") or {}
     origin = (
         f"converted with `lerobot-ximitator-convert-minari` from the Minari dataset `{source['minari_dataset']}` "
@@ -232,12 +243,17 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
     description = (
         f"Expert demonstrations for X-Imitator policies, {origin}. "
         f"Tasks: {', '.join(tasks) or 'see meta/info.json'}.\n\n"
-        f"Besides LeRobot's usual features it holds `observation.point_cloud` ((P, 3) xyz or (P, 6) xyz + rgb, "
-        f"world frame, metres) and `observation.object_pose`: per target object 9 values `[tx, ty, tz, R00, "
+        + (
+            "Besides LeRobot's usual features it holds `observation.point_cloud` ((P, 3) xyz or (P, 6) xyz + rgb, "
+            "world frame, metres) and "
+            if not stock_env
+            else f"It has exactly the features of LeRobot's `--env.type={env}` plus "
+        )
+        + f"`observation.object_pose`: per target object 9 values `[tx, ty, tz, R00, "
         f"R10, R20, R01, R11, R21]` (translation, then the first two columns of the rotation matrix), world "
         f"frame; the X- policies learn it as a training target. Targets: {target_text or 'see meta/info.json'}. "
         f"`meta/ximitator.json` stores the observation settings of the recording.\n\n"
-        f"Train: `lerobot-train --policy.type=x_dp3 --dataset.repo_id={repo_id}`. Evaluate: `lerobot-eval "
+        f"Train: `lerobot-train --policy.type={policy} --dataset.repo_id={repo_id}`. Evaluate: `lerobot-eval "
         f"--policy.path=<checkpoint> --env.type={env} --env.task={tasks[0] if tasks else '<task>'} {flags}`."
     )
     return {

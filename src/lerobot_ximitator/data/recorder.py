@@ -31,6 +31,7 @@ Example::
     lerobot-ximitator-record --task=reach-v3 --obs.cameras='[corner2,gripperPOV]' ...  # two RGB views
     lerobot-ximitator-record --env=fetch --task=push ...   # Fetch's scripted expert, preset fetch
     lerobot-ximitator-record --env=adroit --task=door ...  # the Adroit door expert, preset adroit
+    lerobot-ximitator-record --env=lerobot_metaworld --task=push-v3 ...  # LeRobot's --env.type=metaworld
 
 Adroit hammer, pen and relocate have no scripted expert here: their demos (and D4RL's door demos) come
 from ``lerobot-ximitator-convert-minari``.
@@ -68,7 +69,9 @@ class RecordConfig:
     Attributes:
         env: the env family, ``metaworld`` (default), ``fetch`` or ``adroit`` (``--env=fetch``: the
             defaults are :class:`FetchRecordConfig`'s; ``--env=adroit``: :class:`AdroitRecordConfig`'s,
-            task ``door`` only, the other Adroit tasks' demos come from ``lerobot-ximitator-convert-minari``).
+            task ``door`` only, the other Adroit tasks' demos come from ``lerobot-ximitator-convert-minari``;
+            ``--env=lerobot_metaworld``: MetaWorld through LeRobot's own ``--env.type=metaworld``, with exactly
+            its features (480x480 ``corner2`` image, 4-d state) plus the poses, for x_act / act).
         task: MetaWorld: a v3 task, a difficulty group (``hard``...) or a comma-separated list; Fetch:
             ``push``, ``pick_and_place`` or both. All tasks of one dataset must have the same number of
             target objects (``observation.object_pose`` size).
@@ -107,16 +110,26 @@ class RecordConfig:
     sticker: StickerConfig = field(default_factory=StickerConfig)
 
     def __post_init__(self) -> None:
-        env_family(self.env)  # raises for an unknown env
+        family = env_family(self.env)  # raises for an unknown env
+        if family.obs_family is None:  # one of LeRobot's env types: its features, not --obs.*
+            if self.obs != ObservationConfig() or self.sticker.enabled:
+                raise ValueError(
+                    f"--env={self.env} records LeRobot's own --env.type={family.env_type} features exactly "
+                    "(its camera and state); --obs.* and --sticker.* do not apply to it: drop them"
+                )
+            return self._check_counts()
         if self.sticker.enabled and not self.obs.depth:
             raise ValueError(
                 "--sticker.enabled=true draws markers for the depth camera: add --obs.depth=true"
             )
-        if self.obs.env_family != self.env:
+        if self.obs.env_family != family.obs_family:
             raise ValueError(
                 f"The observation settings are for {self.obs.env_family} (state {self.obs.state!r}), but "
                 f"--env={self.env}: use --obs.preset={self.env if self.env != 'metaworld' else 'default'}."
             )
+        self._check_counts()
+
+    def _check_counts(self) -> None:
         if self.num_episodes < 1:
             raise ValueError(f"num_episodes must be >= 1, got {self.num_episodes}")
         if self.max_attempts is not None and self.max_attempts < 1:
@@ -158,8 +171,18 @@ class AdroitRecordConfig(RecordConfig):
     obs: AdroitObservationConfig = field(default_factory=AdroitObservationConfig)
 
 
+@dataclass
+class LeRobotMetaWorldRecordConfig(RecordConfig):
+    """:class:`RecordConfig` of ``--env=lerobot_metaworld``: LeRobot's own ``metaworld`` env type, recorded
+    with exactly its features (:mod:`lerobot_ximitator.envs.lerobot_metaworld`); task ``push-v3`` by default."""
+
+    env: str = "lerobot_metaworld"
+    task: str = "push-v3"
+
+
 RECORD_CONFIGS: dict[str, type[RecordConfig]] = {
     "metaworld": RecordConfig,
+    "lerobot_metaworld": LeRobotMetaWorldRecordConfig,
     "fetch": FetchRecordConfig,
     "adroit": AdroitRecordConfig,
 }
@@ -264,7 +287,10 @@ def record(cfg: RecordConfig) -> RecordSummary:
     kept = dict.fromkeys(tasks, 0)
     rejected = dict.fromkeys(tasks, 0)
     t_start = time.perf_counter()
-    features = dataset_features(cfg.obs, cfg.dataset.image_mode, n_objects, actions[tasks[0]])
+    fixed = family.obs_family is None  # LeRobot's own env type: its features, no observation settings
+    features = family.fixed_features(cfg.dataset.image_mode, n_objects) or dataset_features(
+        cfg.obs, cfg.dataset.image_mode, n_objects, actions[tasks[0]]
+    )
     calibration: dict[str, Any] | None = None  # obs.depth: the depth camera as a calibration file holds it
     if cfg.sticker.enabled and len(tasks) > 1:
         raise ValueError(
@@ -326,8 +352,9 @@ def record(cfg: RecordConfig) -> RecordSummary:
             "tasks": tasks,
             "targets": {t: [str(s) for s in family.targets(t)] for t in tasks},
             # Resolved values: a config compares equal to any other that gives the same observations.
-            "obs": cfg.obs.to_dict(),
-            "obs_preset": cfg.obs.preset,
+            # (None for LeRobot's env types: nothing but their fixed features to check)
+            "obs": None if fixed else cfg.obs.to_dict(),
+            "obs_preset": None if fixed else cfg.obs.preset,
             "seed": cfg.seed,
             "steps_after_success": cfg.steps_after_success,
             "episode_length": {t: cfg.episode_length or family.episode_length(t) for t in tasks},

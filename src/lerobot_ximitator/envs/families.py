@@ -1,14 +1,22 @@
-"""One face over the env families (MetaWorld, Adroit, Fetch) for the recorder and the Minari converter.
+"""One face over the env families (MetaWorld, Adroit, Fetch, LeRobot's MetaWorld) for the recorder and the
+Minari converter.
 
 Each :class:`EnvFamily` says, per task: how to make the eval env (the same class ``lerobot-eval`` makes),
 its scripted expert if there is one, its target frames, step cap, action names, and the dataset's fps and
-``robot_type``. Light to import: the simulators load when an env is made.
+``robot_type``. The families of this package's env types observe as ``--obs.*`` says; a family of one of
+LeRobot's own env types (``lerobot_metaworld``) has that env's fixed features instead
+(:meth:`EnvFamily.fixed_features`). Light to import: the simulators load when an env is made.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from lerobot_ximitator.envs.lerobot_metaworld import (
+    LEROBOT_METAWORLD_FPS,
+    LEROBOT_METAWORLD_IMAGE,
+    LEROBOT_METAWORLD_STATE_NAMES,
+)
 from lerobot_ximitator.envs.robotics_tasks import FAMILY_FPS, FAMILY_ROBOT, robotics_task, robotics_tasks
 from lerobot_ximitator.envs.tasks import (
     TASK_TARGETS,
@@ -17,8 +25,10 @@ from lerobot_ximitator.envs.tasks import (
     expert_policy_name,
     flat_tasks,
 )
+from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.observation.scene import TargetSpec
+from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
 
 
 class EnvFamily:
@@ -28,6 +38,13 @@ class EnvFamily:
     env_type: str
     fps: int
     robot_type: str
+    obs_family: str | None
+    """The ``ObservationConfig.env_family`` of the ``--obs.*`` settings this family's envs take; None for an
+    env with fixed features (LeRobot's own env types), where ``--obs.*`` does not apply."""
+
+    def fixed_features(self, image_mode: str, n_objects: int) -> dict[str, dict[str, Any]] | None:
+        """The dataset features of an env whose observation is fixed (None: made from ``--obs.*``)."""
+        return None
 
     def tasks(self, spec: str) -> list[str]:
         """A task spec (a task or a comma-separated list; MetaWorld also groups) -> task names."""
@@ -57,6 +74,7 @@ class EnvFamily:
 
 class MetaWorldFamily(EnvFamily):
     name, env_type, fps, robot_type = "metaworld", "x_metaworld", XMETAWORLD_FPS, "sawyer"
+    obs_family = "metaworld"
 
     def tasks(self, spec: str) -> list[str]:
         return flat_tasks(spec)
@@ -85,7 +103,7 @@ class RoboticsFamily(EnvFamily):
     """Adroit or Fetch (gymnasium-robotics)."""
 
     def __init__(self, name: str) -> None:
-        self.name, self.env_type = name, f"x_{name}"
+        self.name, self.env_type, self.obs_family = name, f"x_{name}", name
         self.fps, self.robot_type = FAMILY_FPS[name], FAMILY_ROBOT[name]
 
     def tasks(self, spec: str) -> list[str]:
@@ -124,8 +142,44 @@ class RoboticsFamily(EnvFamily):
         )
 
 
+class LeRobotMetaWorldFamily(MetaWorldFamily):
+    """MetaWorld through LeRobot's own ``--env.type=metaworld`` (:mod:`.lerobot_metaworld`): its camera, its
+    4-d state, its 500-step cap; the same tasks, targets and scripted experts as :class:`MetaWorldFamily`."""
+
+    name, env_type, fps, robot_type = "lerobot_metaworld", "metaworld", LEROBOT_METAWORLD_FPS, "sawyer"
+    obs_family = None
+
+    def episode_length(self, task: str) -> int:
+        return 500  # LeRobot's MetaworldEnv._max_episode_steps, what lerobot-eval runs
+
+    def fixed_features(self, image_mode: str, n_objects: int) -> dict[str, dict[str, Any]]:
+        if image_mode == "none":
+            raise ValueError(
+                "LeRobot's metaworld env observes through its camera: record it with "
+                "--dataset.image_mode=video (or image), not none"
+            )
+        names = LEROBOT_METAWORLD_STATE_NAMES
+        return {
+            "observation.image": {
+                "dtype": image_mode, "shape": LEROBOT_METAWORLD_IMAGE, "names": ["height", "width", "channels"],
+            },
+            "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
+            OBJECT_POSE: {
+                "dtype": "float32", "shape": (POSE_DIM * n_objects,),
+                "names": pose_feature_names(n_objects, frame="world"),
+            },
+            "action": {"dtype": "float32", "shape": (4,), "names": self.action_names("")},
+        }  # fmt: skip
+
+    def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
+        from lerobot_ximitator.envs.lerobot_metaworld import LeRobotMetaWorldRecording
+
+        return LeRobotMetaWorldRecording(task, episode_length)
+
+
 ENV_FAMILIES: dict[str, EnvFamily] = {
     "metaworld": MetaWorldFamily(),
+    "lerobot_metaworld": LeRobotMetaWorldFamily(),
     "adroit": RoboticsFamily("adroit"),
     "fetch": RoboticsFamily("fetch"),
 }

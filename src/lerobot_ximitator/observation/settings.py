@@ -154,6 +154,8 @@ def adopt_dataset_observation_settings(config: Any, dataset_meta: Any) -> None:
     settings = info.get("obs")
     if isinstance(settings, dict):
         config.observation_settings = resolved(settings)
+    if isinstance(info.get("env_type"), str) and hasattr(config, "dataset_env_type"):
+        config.dataset_env_type = info["env_type"]
     depth_cloud = info.get(DEPTH_CLOUD_KEY)
     if depth_cloud is not None and hasattr(config, "depth_cloud"):
         config.depth_cloud = depth_cloud  # the preprocessor makes the cloud from depth the same way

@@ -59,6 +59,8 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
             state...), copied from the dataset's sidecar (``meta/ximitator.json``) when the policy is built for
             training; an env that announces other settings is refused at evaluation. None: unknown.
         check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
+        dataset_env_type: the ``--env.type`` the training recording came from (its ``meta/info.json``), named
+            when the checkpoint is evaluated in an env it does not fit. None: unknown.
         depth_cloud: how the training clouds were made from depth images (the cameras' calibration, the
             crop and sampling: ``{"calibration": ..., "settings": ...}``), copied from the dataset's sidecar
             when ``lerobot-ximitator-depth-to-cloud`` made the dataset; the preprocessor then makes the
@@ -90,6 +92,7 @@ class PointCloudDiffusionConfig(PreTrainedConfig):
 
     observation_settings: dict[str, Any] | None = None
     check_observation_settings: bool = True
+    dataset_env_type: str | None = None
     depth_cloud: dict[str, Any] | None = None
 
     optimizer_lr: float = 1e-4

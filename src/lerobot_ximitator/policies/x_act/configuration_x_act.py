@@ -59,6 +59,8 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
             from the dataset's sidecar (``meta/ximitator.json``); an env that announces others is refused at
             evaluation. None: unknown.
         check_observation_settings: refuse such an env (set False to evaluate anyway, knowingly).
+        dataset_env_type: the ``--env.type`` the training recording came from (its ``meta/info.json``), named
+            when the checkpoint is evaluated in an env it does not fit. None: unknown.
     """
 
     chunk_size: int = 48
@@ -69,6 +71,7 @@ class XACTConfig(InteractionConfigMixin, ACTConfig):
     cache_decoded_frames: bool = False
     observation_settings: dict[str, Any] | None = None
     check_observation_settings: bool = True
+    dataset_env_type: str | None = None
 
     supported_fusions: ClassVar[tuple[str, ...]] = ("concat",)
     diffusion_action_head: ClassVar[bool] = False  # ACT's action head is an L1 regression

@@ -32,6 +32,7 @@ Example::
     lerobot-ximitator-record --env=fetch --task=push ...   # Fetch's scripted expert, preset fetch
     lerobot-ximitator-record --env=adroit --task=door ...  # the Adroit door expert, preset adroit
     lerobot-ximitator-record --env=lerobot_metaworld --task=push-v3 ...  # LeRobot's --env.type=metaworld
+    lerobot-ximitator-record --env=lerobot_aloha --task=AlohaInsertion-v0 ...  # LeRobot's --env.type=aloha
 
 Adroit hammer, pen and relocate have no scripted expert here: their demos (and D4RL's door demos) come
 from ``lerobot-ximitator-convert-minari``.
@@ -71,7 +72,8 @@ class RecordConfig:
             defaults are :class:`FetchRecordConfig`'s; ``--env=adroit``: :class:`AdroitRecordConfig`'s,
             task ``door`` only, the other Adroit tasks' demos come from ``lerobot-ximitator-convert-minari``;
             ``--env=lerobot_metaworld``: MetaWorld through LeRobot's own ``--env.type=metaworld``, with exactly
-            its features (480x480 ``corner2`` image, 4-d state) plus the poses, for x_act / act).
+            its features (480x480 ``corner2`` image, 4-d state) plus the poses, for x_act / act;
+            ``--env=lerobot_aloha``: LeRobot's ``--env.type=aloha``, the same way (480x640 ``top``, 14-d).
         task: MetaWorld: a v3 task, a difficulty group (``hard``...) or a comma-separated list; Fetch:
             ``push``, ``pick_and_place`` or both. All tasks of one dataset must have the same number of
             target objects (``observation.object_pose`` size).
@@ -180,9 +182,20 @@ class LeRobotMetaWorldRecordConfig(RecordConfig):
     task: str = "push-v3"
 
 
+@dataclass
+class LeRobotAlohaRecordConfig(RecordConfig):
+    """:class:`RecordConfig` of ``--env=lerobot_aloha``: LeRobot's own ``aloha`` env type (gym-aloha), with
+    exactly its features (:mod:`lerobot_ximitator.envs.lerobot_aloha`); task ``AlohaTransferCube-v0`` by
+    default (or ``AlohaInsertion-v0``), the scripted experts of :mod:`lerobot_ximitator.envs.aloha_expert`."""
+
+    env: str = "lerobot_aloha"
+    task: str = "AlohaTransferCube-v0"
+
+
 RECORD_CONFIGS: dict[str, type[RecordConfig]] = {
     "metaworld": RecordConfig,
     "lerobot_metaworld": LeRobotMetaWorldRecordConfig,
+    "lerobot_aloha": LeRobotAlohaRecordConfig,
     "fetch": FetchRecordConfig,
     "adroit": AdroitRecordConfig,
 }
@@ -226,11 +239,13 @@ def run_expert_episode(
     steps_after_success: int,
     with_image: bool = True,
     paint: Callable[[Any, dict, dict], dict] | None = None,
+    clip: bool = True,
 ) -> tuple[bool, list[dict]]:
     """One scripted-expert attempt in an eval env (``terminate_on_success=False``), any family.
 
     Returns ``(success, frames)``; each frame holds the observation before its action, the action
-    actually sent (clipped to [-1, 1], float32 (A,)), the object pose, and the task description.
+    actually sent (float32 (A,), clipped to [-1, 1] unless ``clip=False``: the family's
+    ``clips_actions``), the object pose, and the task description.
     ``paint(env, obs, info)`` returns the observation as it is written (the stickers); the policy
     acts on the raw state either way.
     """
@@ -243,7 +258,9 @@ def run_expert_episode(
     success_at: int | None = None
     cap = env._max_episode_steps
     for t in range(cap):
-        action = np.clip(np.asarray(policy.get_action(env.raw_obs), dtype=np.float32), -1.0, 1.0)
+        action = np.asarray(policy.get_action(env.raw_obs), dtype=np.float32)
+        if clip:
+            action = np.clip(action, -1.0, 1.0)
         written = paint(env, obs, info) if paint is not None else obs
         frames.append(dataset_frame(written, info["object_pose"], action, env.task_description, with_image))
         obs, _, _, truncated, info = env.step(action)
@@ -315,7 +332,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
                     seed = cfg.seed + attempt
                     ok, frames = run_expert_episode(
                         env, experts[task], seed, cfg.steps_after_success, with_image,
-                        paint if cfg.sticker.enabled else None,
+                        paint if cfg.sticker.enabled else None, family.clips_actions,
                     )  # fmt: skip
                     if not ok:
                         rejected[task] += 1

@@ -1,10 +1,10 @@
-"""One face over the env families (MetaWorld, Adroit, Fetch, LeRobot's MetaWorld) for the recorder and the
+"""One face over the env families (MetaWorld, Adroit, Fetch, LeRobot's MetaWorld and ALOHA) for the recorder and the
 Minari converter.
 
 Each :class:`EnvFamily` says, per task: how to make the eval env (the same class ``lerobot-eval`` makes),
 its scripted expert if there is one, its target frames, step cap, action names, and the dataset's fps and
 ``robot_type``. The families of this package's env types observe as ``--obs.*`` says; a family of one of
-LeRobot's own env types (``lerobot_metaworld``) has that env's fixed features instead
+LeRobot's own env types (``lerobot_metaworld``, ``lerobot_aloha``) has that env's fixed features instead
 (:meth:`EnvFamily.fixed_features`). Light to import: the simulators load when an env is made.
 """
 
@@ -12,6 +12,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from lerobot_ximitator.envs.lerobot_aloha import (
+    ALOHA_TASKS,
+    LEROBOT_ALOHA_FPS,
+    LEROBOT_ALOHA_IMAGE,
+    aloha_joint_names,
+    check_aloha_task,
+)
 from lerobot_ximitator.envs.lerobot_metaworld import (
     LEROBOT_METAWORLD_FPS,
     LEROBOT_METAWORLD_IMAGE,
@@ -38,6 +45,9 @@ class EnvFamily:
     env_type: str
     fps: int
     robot_type: str
+    clips_actions: bool = True
+    """Whether the env's actions live in [-1, 1] (the recorder clips the expert's to that box). False for
+    gym-aloha, whose actions are absolute joint angles (its declared [-1, 1] box is not enforced)."""
     obs_family: str | None
     """The ``ObservationConfig.env_family`` of the ``--obs.*`` settings this family's envs take; None for an
     env with fixed features (LeRobot's own env types), where ``--obs.*`` does not apply."""
@@ -177,9 +187,61 @@ class LeRobotMetaWorldFamily(MetaWorldFamily):
         return LeRobotMetaWorldRecording(task, episode_length)
 
 
+class LeRobotAlohaFamily(EnvFamily):
+    """LeRobot's own ``--env.type=aloha`` (gym-aloha, :mod:`.lerobot_aloha`): its ``top`` camera, its 14-d
+    joint state and action, 400 steps; the objects' poses from its simulator; the experts of
+    :mod:`.aloha_expert`."""
+
+    name, env_type, fps, robot_type = "lerobot_aloha", "aloha", LEROBOT_ALOHA_FPS, "aloha"
+    obs_family = None
+    clips_actions = False
+
+    def tasks(self, spec: str) -> list[str]:
+        return [check_aloha_task(t.strip()) for t in spec.split(",") if t.strip()]
+
+    def targets(self, task: str) -> tuple[TargetSpec, ...]:
+        return ALOHA_TASKS[check_aloha_task(task)][2]
+
+    def episode_length(self, task: str) -> int:
+        return 400  # LeRobot's aloha episode_length
+
+    def action_names(self, task: str) -> list[str]:
+        return aloha_joint_names()
+
+    def fixed_features(self, image_mode: str, n_objects: int) -> dict[str, dict[str, Any]]:
+        if image_mode == "none":
+            raise ValueError(
+                "LeRobot's aloha env observes through its top camera: record it with "
+                "--dataset.image_mode=video (or image), not none"
+            )
+        names = aloha_joint_names()
+        return {
+            "observation.images.top": {
+                "dtype": image_mode, "shape": LEROBOT_ALOHA_IMAGE, "names": ["height", "width", "channels"],
+            },
+            "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
+            OBJECT_POSE: {
+                "dtype": "float32", "shape": (POSE_DIM * n_objects,),
+                "names": pose_feature_names(n_objects, frame="world"),
+            },
+            "action": {"dtype": "float32", "shape": (len(names),), "names": names},
+        }  # fmt: skip
+
+    def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
+        from lerobot_ximitator.envs.lerobot_aloha import LeRobotAlohaRecording
+
+        return LeRobotAlohaRecording(task, episode_length)
+
+    def make_expert(self, task: str) -> Any:
+        from lerobot_ximitator.envs.aloha_expert import ALOHA_EXPERTS
+
+        return ALOHA_EXPERTS[check_aloha_task(task)]()
+
+
 ENV_FAMILIES: dict[str, EnvFamily] = {
     "metaworld": MetaWorldFamily(),
     "lerobot_metaworld": LeRobotMetaWorldFamily(),
+    "lerobot_aloha": LeRobotAlohaFamily(),
     "adroit": RoboticsFamily("adroit"),
     "fetch": RoboticsFamily("fetch"),
 }

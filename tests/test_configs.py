@@ -35,10 +35,11 @@ def parse(config_class, argv: list[str]):
 
 
 def test_the_shipped_configs_are_the_ones_the_docs_list():
-    assert [p.name for p in TRAIN] == ["dp3_metaworld.json", "rise_metaworld_cpu.json", "x_act_metaworld_cpu.json",
+    assert [p.name for p in TRAIN] == ["act_aloha_transfer_cube.json", "dp3_metaworld.json", "rise_metaworld_cpu.json",
+                                       "x_act_aloha_transfer_cube.json", "x_act_metaworld_cpu.json",
                                        "x_dp3_metaworld.json", "x_rise_metaworld.json", "x_rise_metaworld_cpu.json"]  # fmt: skip
-    assert [p.name for p in EVAL] == ["x_adroit_door.json", "x_fetch_push.json", "x_metaworld_door_open.json",
-                                      "x_metaworld_reach.json"]  # fmt: skip
+    assert [p.name for p in EVAL] == ["aloha_transfer_cube.json", "x_adroit_door.json", "x_fetch_push.json",
+                                      "x_metaworld_door_open.json", "x_metaworld_reach.json"]  # fmt: skip
     readme = (CONFIGS / "README.md").read_text()
     for path in TRAIN + EVAL:
         assert f"{path.parent.name}/{path.name}" in readme, path.name
@@ -74,16 +75,19 @@ def test_each_eval_config_parses_with_lerobot(path):
     cfg = parse(EvalPipelineConfig, [f"--config_path={path}", "--eval.n_episodes=3"])
     assert cfg.env.type == written["env"]["type"] and cfg.env.task == written["env"]["task"]
     assert cfg.eval.n_episodes == 3
-    assert cfg.env.obs.preset == written["env"]["obs"]["preset"]
+    if "obs" in written["env"]:  # this package's env types; LeRobot's own (aloha) have fixed features
+        assert cfg.env.obs.preset == written["env"]["obs"]["preset"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", TRAIN, ids=lambda p: p.stem)
 def test_each_train_config_starts_lerobot_train(path, reach_cameras, tmp_path):
     out = tmp_path / "train"
+    # the GPU-sized ACT configs start from ImageNet weights, which cannot be downloaded here
+    offline = ["--policy.pretrained_backbone_weights=null"] if "aloha" in path.name else []
     run([str(LEROBOT_TRAIN), f"--config_path={path}", "--dataset.repo_id=local/reach", f"--dataset.root={reach_cameras}",
          f"--output_dir={out}", "--steps=1", "--batch_size=2", "--save_freq=1", "--policy.device=cpu",
-         "--num_workers=0"])  # fmt: skip
+         "--num_workers=0", *offline])  # fmt: skip
     config = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert config["type"] == json.loads(path.read_text())["policy"]["type"]
 

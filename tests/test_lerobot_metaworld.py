@@ -125,3 +125,21 @@ def test_the_same_checkpoint_in_our_metaworld_env_is_refused_before_any_step(che
     assert "observation.state: trained on (4,), the env gives (9,)" in out
     assert "Evaluate it in --env.type=metaworld" in out
     assert "Running rollout" not in out  # refused before the first step
+
+
+def test_the_cards_evaluate_in_lerobots_own_env_without_our_options(recording):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy_config
+
+    from lerobot_ximitator.cards import build_model_card, dataset_card_kwargs
+
+    meta = LeRobotDatasetMetadata("local/lr_push", root=recording)
+    feats = dataset_to_policy_features(meta.features)
+    config = make_policy_config("x_act", input_features=feats, device="cpu", pretrained_backbone_weights=None)
+    card = str(build_model_card(config, dataset_repo_id="local/lr_push", dataset_meta=meta))
+    assert f"--env.type=metaworld --env.task={TASK}" in card
+    assert "--env.obs" not in card  # LeRobot's metaworld env has no such options
+    assert "lerobot-ximitator-pose-eval" not in card  # it needs the true poses our env types report
+    description = dataset_card_kwargs(recording, "local/lr_push")["dataset_description"]
+    assert "exactly the features of LeRobot's `--env.type=metaworld`" in description
+    assert "--policy.type=x_act" in description and "--env.obs" not in description

@@ -59,9 +59,14 @@ def main() -> None:
         table.append(f"| {task} ({group}) | {100 * k / n:.0f}% ({k}/{n}) | {lo:.0f}-{hi:.0f} | "
                      f"{'yes' if in_range else 'no'} |")  # fmt: skip
     done = len(by_task)
-    remaining = (f"the remaining {10 - done} tasks decide whether a second mid-range task exists at 2000 steps, or "
-                 "whether the comparison needs a larger budget for its second task." if done < 10 else
-                 "a second task needs a larger budget." if len(mid) < 2 else "")  # fmt: skip
+    if len(mid) >= 2:
+        remaining = (f"{', '.join(mid)} are in the mid range at 2000 steps: the comparison's second task "
+                     f"can be {mid[1]} at the same budget.")  # fmt: skip
+    elif done < 10:
+        remaining = (f"the remaining {10 - done} tasks decide whether a second mid-range task exists at 2000 "
+                     "steps, or whether the comparison needs a larger budget for its second task.")  # fmt: skip
+    else:
+        remaining = "a second task needs a larger budget."
     text = f"""# calibrate_metaworld: dp3 on the paper's hard and very hard MetaWorld tasks at the CPU budget
 
 Issue 20, step 1: which tasks does dp3 solve in 25-75% of episodes at this machine's budget, so that

@@ -60,20 +60,26 @@ def test_waypoints_interpolate_follow_a_live_target_and_hold_after_the_end():
         Waypoints([(5, np.zeros(3), np.eye(3), 1.0), (5, np.zeros(3), np.eye(3), 1.0)])
 
 
-def test_stepping_without_rendering_is_the_envs_own_step():
-    """bench_aloha_experts measures success without the three renders: the physics must be the same."""
-    envs = [LeRobotAlohaRecording(CUBE), LeRobotAlohaRecording(CUBE)]
-    experts = [AlohaTransferCubeExpert(), AlohaTransferCubeExpert()]
+def test_the_recorders_steps_are_gym_alohas_own():
+    """The recording renders only ``top`` and bench_aloha_experts renders nothing: both must step the
+    physics exactly as gym-aloha's ``step`` does, and the recording must observe what it observes."""
+    envs = [LeRobotAlohaRecording(CUBE) for _ in range(3)]
+    experts = [AlohaTransferCubeExpert() for _ in envs]
     for env, expert in zip(envs, experts, strict=True):
         env.reset(seed=3)
         expert.attach(env.sim)
-    for _ in range(25):
+    for step in range(25):
         actions = [expert.get_action() for expert in experts]
-        assert np.array_equal(actions[0], actions[1])
-        envs[0].step(actions[0])
-        step_physics(envs[1].aloha_env, actions[1])
-    assert np.array_equal(envs[0].sim.data.qpos, envs[1].sim.data.qpos)
-    assert np.array_equal(envs[0].sim.data.qvel, envs[1].sim.data.qvel)
+        assert all(np.array_equal(actions[0], a) for a in actions)
+        ours, _, _, _, _ = envs[0].step(actions[0])
+        theirs, _, _, _, _ = envs[1].aloha_env.step(actions[1])  # gym-aloha's own step
+        step_physics(envs[2].aloha_env, actions[2])
+        if step % 8 == 0:
+            assert np.array_equal(ours["pixels"]["top"], theirs["pixels"]["top"])
+            assert np.array_equal(ours["agent_pos"], theirs["agent_pos"].astype(np.float32))
+    for env in envs[1:]:
+        assert np.array_equal(envs[0].sim.data.qpos, env.sim.data.qpos)
+        assert np.array_equal(envs[0].sim.data.qvel, env.sim.data.qvel)
 
 
 @pytest.mark.parametrize("task", list(ALOHA_EXPERTS))

@@ -97,14 +97,23 @@ class LeRobotAlohaRecording:
         return obs, {"object_pose": self._object_pose(), "is_success": False}
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
-        """gym-aloha's ``step``; ``info`` adds ``object_pose``. Never ends the episode itself."""
+        """gym-aloha's ``step``, rendering only the camera it observes; ``info`` adds ``object_pose``.
+
+        gym-aloha's own ``step`` renders three 480x640 cameras (``top``, ``angle``, ``front_close``) and
+        observes ``top`` only: here the physics steps as there (:func:`step_physics`) and ``top`` is
+        rendered with the same call, a third of the cost; a test checks both give the same observation.
+        Never ends the episode itself.
+        """
         action = np.asarray(action, dtype=np.float32)
         if action.shape != (14,):
             raise ValueError(f"an ALOHA action is 14 numbers (7 per arm), got shape {action.shape}")
-        obs, reward, _, _, info = self.aloha_env.step(action)
+        reward = step_physics(self.aloha_env, action)
+        physics, task = self.sim, self.aloha_env._env.task
+        top = physics.render(height=LEROBOT_ALOHA_IMAGE[0], width=LEROBOT_ALOHA_IMAGE[1], camera_id="top")
+        obs = {"pixels": {"top": top}, "agent_pos": task.get_qpos(physics)}
         self.raw_obs = obs = _as_float32_state(obs)
-        out = {"is_success": bool(info["is_success"]), "object_pose": self._object_pose()}
-        return obs, float(reward), False, False, out
+        out = {"is_success": reward == SUCCESS_REWARD, "object_pose": self._object_pose()}
+        return obs, reward, False, False, out
 
     def _object_pose(self) -> np.ndarray:
         from lerobot_ximitator.observation.readers import read_object_pose

@@ -28,6 +28,7 @@ dataset's metadata instead).
 from __future__ import annotations
 
 import functools
+import logging
 import sys
 from typing import Any
 
@@ -37,6 +38,7 @@ from lerobot_ximitator.depth_step import depth_key
 from lerobot_ximitator.features import OBJECT_POSE, POINT_CLOUD
 from lerobot_ximitator.observation.settings import settings_differences
 
+logger = logging.getLogger(__name__)
 _WRAPPED = "_ximitator_checks_env"
 _OWN_PACKAGE = "lerobot_ximitator."
 
@@ -137,7 +139,13 @@ def _checking(make_policy: Any) -> Any:
     @functools.wraps(make_policy)
     def make_policy_checked(cfg: Any, ds_meta: Any = None, env_cfg: Any = None, rename_map: Any = None):
         if env_cfg is not None and ds_meta is None and _applies(cfg, env_cfg):
-            check_checkpoint_fits_env(cfg, env_cfg, rename_map)
+            try:
+                diffs = fit_differences(cfg, env_cfg, rename_map)
+            except Exception as e:  # an env whose features LeRobot cannot list: LeRobot's own path decides
+                logger.warning("could not compare the checkpoint with %s's features (%s)", env_cfg.type, e)
+            else:
+                if diffs:
+                    check_checkpoint_fits_env(cfg, env_cfg, rename_map)
         return make_policy(cfg, ds_meta=ds_meta, env_cfg=env_cfg, rename_map=rename_map)
 
     setattr(make_policy_checked, _WRAPPED, True)

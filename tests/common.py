@@ -162,3 +162,44 @@ def make_rise(kind: str = "rise", pose_dim: int = 9, dataset_meta=None, **overri
     settings["interaction"] = InteractionConfig(pose_head=small_head())
     settings.update(overrides)
     return XRISEPolicy(XRISEConfig(input_features=features(pose_dim), **settings), dataset_meta=dataset_meta)
+
+
+ROW_OFFSET = 1000.0  # row b's frame values are offset by b * ROW_OFFSET: rows must never mix
+
+
+class FrameIndexChunks:
+    """Stub ``generate_actions``: chunks filled with absolute frame indices; records every condition.
+
+    The pose chunk travels as the "context"; :func:`install_frame_index_chunks` makes the pose branch return it.
+    """
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.now = 0  # the absolute frame of the current call, set by the driver
+        self.calls: list[dict] = []
+
+    def __call__(self, obs, past_actions, past_poses, has_past, noise=None):
+        cfg = self.policy.config
+        batch = past_actions.shape[0]
+        start = self.now + cfg.window.target_start
+        frames = torch.arange(start, start + cfg.horizon, dtype=torch.float32)  # (H,)
+        rows = torch.arange(batch, dtype=torch.float32)[:, None] * ROW_OFFSET  # (B, 1)
+        values = (frames[None] + rows)[..., None]  # (B, H, 1)
+        actions = values.expand(batch, cfg.horizon, cfg.action_feature.shape[0]).clone()
+        poses = values.expand(batch, cfg.horizon, cfg.pose_dim).clone()
+        self.calls.append(
+            {
+                "t": self.now,
+                "past_actions": past_actions.clone(),
+                "past_poses": past_poses.clone(),
+                "has_past": has_past.clone(),
+            }
+        )
+        return actions, poses
+
+
+def install_frame_index_chunks(policy) -> FrameIndexChunks:
+    stub = FrameIndexChunks(policy)
+    policy.generate_actions = stub
+    policy.interaction.predict_poses = lambda context, past_actions, has_past, generator=None: context
+    return stub

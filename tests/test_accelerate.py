@@ -13,10 +13,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from commands import BIN, TINY_ACT, TINY_RISE
 from safetensors.torch import load_file
-from test_eval_e2e import BIN
-from test_rise_e2e import TINY_RISE
-from test_x_act_e2e import TINY_ACT
 
 PROBE = Path(__file__).with_name("ddp_probe.py")
 STEPS = 4

@@ -8,9 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from commands import BIN, LEROBOT_TRAIN, run
 from conftest import REACH_CAMERA_OBS
-from test_eval_e2e import BIN, run
-from test_train_e2e import LEROBOT_TRAIN
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TRAIN = sorted((CONFIGS / "train").glob("*.json"))

@@ -4,32 +4,20 @@ the clear errors for an env that does not match the checkpoint."""
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from test_train_e2e import tiny_train_args
+from commands import BIN, run, tiny_train_args
 
 from lerobot_ximitator.features import DATASET_SIDECAR
 
-BIN = Path(sys.executable).parent
 ENV_ARGS = [
     "--env.type=x_metaworld",
     "--env.task=reach-v3",
     "--env.episode_length=24",
     "--env.obs.num_points=64",
 ]
-
-
-def run(args: list[str], timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
-    if ok:
-        assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
-    return proc
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import hub_capture
 import pytest
-from test_hub import captured_run
+from commands import captured_run
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -9,28 +9,17 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import hub_capture
 import pytest
 import torch
-from test_eval_e2e import BIN, run
-from test_train_e2e import tiny_train_args
+from commands import BIN, captured_run, run, tiny_train_args
 
 from lerobot_ximitator.cards import build_model_card, env_obs_flags
 from lerobot_ximitator.features import DATASET_SIDECAR
 
 REPO = "tester/x_dp3_reach"
-CAPTURE = Path(__file__).with_name("hub_capture.py")
 EVAL_ENV = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=16"]
-
-
-def captured_run(capture: Path, module: str, args: list[str], env: dict | None = None) -> None:
-    """Run ``module`` (its ``__main__``) in a subprocess whose Hub calls land under ``capture``."""
-    full_env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", **(env or {})}
-    proc = subprocess.run([sys.executable, str(CAPTURE), str(capture), module, *args], env=full_env,
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
-    assert proc.returncode == 0, f"{module} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
 
 
 @pytest.fixture(scope="module")

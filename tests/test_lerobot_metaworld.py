@@ -13,14 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from commands import BIN, LEROBOT_TRAIN, TINY_ACT, run
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
 from lerobot.envs.metaworld import MetaworldEnv
 from lerobot.envs.utils import env_to_policy_features
 from lerobot.utils.feature_utils import dataset_to_policy_features
-from test_eval_e2e import BIN, run
-from test_train_e2e import LEROBOT_TRAIN
-from test_x_act_e2e import TINY_ACT
 
 from lerobot_ximitator.data.recorder import LeRobotMetaWorldRecordConfig, record
 from lerobot_ximitator.data.writer import RecordDatasetConfig

@@ -13,6 +13,7 @@ import subprocess
 
 import pytest
 import torch
+from commands import tiny_train_args
 from common import (
     env_obs,
     make_policy,
@@ -23,7 +24,6 @@ from common import (
     x_act_env_obs,
     x_act_train_batch,
 )
-from test_train_e2e import tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
 from lerobot_ximitator.core.interaction import InteractionConfig

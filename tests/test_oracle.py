@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from common import env_obs, make_policy, small_head
-from test_time_indexing import _install
+from common import env_obs, install_frame_index_chunks, make_policy, small_head
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 from lerobot_ximitator.diagnostics import OraclePastPoses
@@ -44,7 +43,7 @@ def test_gt_oracle_conditions_each_chunk_on_the_true_poses_of_frames_t_minus_n_t
         "x_dp3", n_action_steps=k, interaction=InteractionConfig(n_cond_steps=n, pose_head=small_head())
     ).eval()
     pre = _processors(policy)
-    stub = _install(policy)
+    stub = install_frame_index_chunks(policy)
     truth = OraclePastPoses(pre, n, noise=None, seed=0)
     batch = 2
     for t in range(3 * max(k, n) + 1):

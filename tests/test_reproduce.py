@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_eval_e2e import BIN
+from commands import BIN
 
 from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, Runner, VariantSpec, parse_config
 from lerobot_ximitator.cli.reproduce_report import markdown_table

@@ -6,21 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from test_eval_e2e import BIN, run
-from test_train_e2e import LEROBOT_TRAIN
+from commands import BIN, LEROBOT_TRAIN, TINY_RISE, run
 
 OBS = {"xyz": ["--obs.num_points=64"], "rgb": ["--obs.num_points=64", "--obs.use_rgb=true"]}
-# A tiny RISE (2 sparse stages, d 32); clouds of 64 points give about 30 stride-8 tokens.
-TINY_RISE = [
-    "--policy.encoder_widths=[8,16]",
-    "--policy.dim_model=32",
-    "--policy.n_heads=4",
-    "--policy.n_encoder_layers=1",
-    "--policy.dim_feedforward=64",
-    "--policy.action_head.down_dims=[32,64]",
-    "--policy.action_head.diffusion_step_embed_dim=32",
-    "--policy.action_head.num_inference_steps=2",
-]
 POLICIES = {
     "rise": ("rgb", ["--policy.use_point_color=true"]),
     "x_rise": ("xyz", ["--policy.interaction.n_cond_steps=4"]),

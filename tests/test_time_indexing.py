@@ -18,11 +18,17 @@ from __future__ import annotations
 
 import pytest
 import torch
-from common import env_obs, make_policy, make_rise, make_x_act, x_act_env_obs
+from common import (
+    ROW_OFFSET,
+    env_obs,
+    install_frame_index_chunks,
+    make_policy,
+    make_rise,
+    make_x_act,
+    x_act_env_obs,
+)
 
 from lerobot_ximitator.core.interaction import InteractionConfig
-
-ROW_OFFSET = 1000.0  # row b's frame values are offset by b * ROW_OFFSET: rows must never mix
 
 
 def _x_dp3(n_action_steps: int, n_cond_steps: int):
@@ -59,44 +65,6 @@ X_POLICIES = {"x_dp3": (_x_dp3, env_obs), "x_act": (_x_act, x_act_env_obs), "x_r
 K_N = [(8, 8), (3, 8), (12, 4), (15, 8), (8, 16)]  # (8, 16): the n_sweep protocol's N = 16 spans two chunks
 
 
-class FrameIndexChunks:
-    """Stub ``generate_actions``: chunks filled with absolute frame indices; records every condition.
-
-    The pose chunk travels as the "context"; :func:`_install` makes the pose branch return it.
-    """
-
-    def __init__(self, policy):
-        self.policy = policy
-        self.now = 0  # the absolute frame of the current call, set by the driver
-        self.calls: list[dict] = []
-
-    def __call__(self, obs, past_actions, past_poses, has_past, noise=None):
-        cfg = self.policy.config
-        batch = past_actions.shape[0]
-        start = self.now + cfg.window.target_start
-        frames = torch.arange(start, start + cfg.horizon, dtype=torch.float32)  # (H,)
-        rows = torch.arange(batch, dtype=torch.float32)[:, None] * ROW_OFFSET  # (B, 1)
-        values = (frames[None] + rows)[..., None]  # (B, H, 1)
-        actions = values.expand(batch, cfg.horizon, cfg.action_feature.shape[0]).clone()
-        poses = values.expand(batch, cfg.horizon, cfg.pose_dim).clone()
-        self.calls.append(
-            {
-                "t": self.now,
-                "past_actions": past_actions.clone(),
-                "past_poses": past_poses.clone(),
-                "has_past": has_past.clone(),
-            }
-        )
-        return actions, poses
-
-
-def _install(policy) -> FrameIndexChunks:
-    stub = FrameIndexChunks(policy)
-    policy.generate_actions = stub
-    policy.interaction.predict_poses = lambda context, past_actions, has_past, generator=None: context
-    return stub
-
-
 def _expected(t: int, batch: int, dim: int) -> torch.Tensor:
     return (t + torch.arange(batch, dtype=torch.float32) * ROW_OFFSET)[:, None].expand(batch, dim)
 
@@ -121,7 +89,7 @@ def test_select_action_time_indexing(policy_type, k, n):
     build, env_obs = X_POLICIES[policy_type]
     policy = build(k, n).eval()
     action_dim = policy.config.action_feature.shape[0]
-    stub = _install(policy)
+    stub = install_frame_index_chunks(policy)
     batch, steps = 2, 3 * max(k, n) + 2
     for t in range(steps):
         stub.now = t
@@ -145,7 +113,7 @@ def test_predict_action_chunk_time_indexing(policy_type, k, n):
     build, env_obs = X_POLICIES[policy_type]
     policy = build(k, n).eval()
     action_dim = policy.config.action_feature.shape[0]
-    stub = _install(policy)
+    stub = install_frame_index_chunks(policy)
     batch = 2
     for call in range(4):
         stub.now = t = call * k

@@ -2,36 +2,13 @@
 
 import os
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from commands import tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
 from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
-
-LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
-
-
-def tiny_train_args(dataset_root: Path, output_dir: Path, policy_type: str, steps: int = 4) -> list[str]:
-    return [
-        str(LEROBOT_TRAIN),
-        f"--policy.type={policy_type}",
-        "--dataset.repo_id=local/tiny",
-        f"--dataset.root={dataset_root}",
-        f"--output_dir={output_dir}",
-        f"--steps={steps}",
-        "--batch_size=4",
-        f"--save_freq={steps}",
-        "--log_freq=1",
-        "--num_workers=0",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        "--wandb.enable=false",
-        "--policy.action_head.down_dims=[32,64]",
-        "--policy.action_head.num_inference_steps=2",
-    ]
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import os
 import subprocess
 
 import pytest
-from test_train_e2e import tiny_train_args
+from commands import tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
 

@@ -7,24 +7,12 @@ import json
 from pathlib import Path
 
 import pytest
-from test_eval_e2e import BIN, run
-from test_train_e2e import LEROBOT_TRAIN
+from commands import BIN, LEROBOT_TRAIN, TINY_ACT, run
 
 CAMERAS = "[corner2,gripperPOV]"
 OBS = ["--obs.num_points=64", "--obs.image_height=64", "--obs.image_width=64", f"--obs.cameras={CAMERAS}"]
 ENV_ARGS = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_length=16"] + [
     a.replace("--obs.", "--env.obs.") for a in OBS
-]
-# A tiny ACT: every test, benchmark and script passes pretrained_backbone_weights=null (no downloads here).
-TINY_ACT = [
-    "--policy.pretrained_backbone_weights=null",
-    "--policy.dim_model=32",
-    "--policy.n_heads=4",
-    "--policy.dim_feedforward=64",
-    "--policy.n_encoder_layers=1",
-    "--policy.n_vae_encoder_layers=1",
-    "--policy.chunk_size=16",
-    "--policy.n_action_steps=4",
 ]
 
 

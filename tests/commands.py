@@ -1,0 +1,78 @@
+"""The command lines as the tests run them: where the commands are, how they are run, and the tiny
+policy sizes the end-to-end tests train (one module, imported by the test modules; no test module
+imports another)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+"""The venv's bin folder: lerobot-train, lerobot-eval, lerobot-ximitator-*."""
+
+LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+CAPTURE = Path(__file__).with_name("hub_capture.py")
+"""Runs a module with its Hugging Face Hub calls captured into a folder (tests/hub_capture.py)."""
+
+
+def run(args: list[str], timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
+    if ok:
+        assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    return proc
+
+
+def tiny_train_args(dataset_root: Path, output_dir: Path, policy_type: str, steps: int = 4) -> list[str]:
+    return [
+        str(LEROBOT_TRAIN),
+        f"--policy.type={policy_type}",
+        "--dataset.repo_id=local/tiny",
+        f"--dataset.root={dataset_root}",
+        f"--output_dir={output_dir}",
+        f"--steps={steps}",
+        "--batch_size=4",
+        f"--save_freq={steps}",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--policy.action_head.down_dims=[32,64]",
+        "--policy.action_head.num_inference_steps=2",
+    ]
+
+
+# A tiny ACT: every test, benchmark and script passes pretrained_backbone_weights=null (no downloads here).
+TINY_ACT = [
+    "--policy.pretrained_backbone_weights=null",
+    "--policy.dim_model=32",
+    "--policy.n_heads=4",
+    "--policy.dim_feedforward=64",
+    "--policy.n_encoder_layers=1",
+    "--policy.n_vae_encoder_layers=1",
+    "--policy.chunk_size=16",
+    "--policy.n_action_steps=4",
+]
+
+# A tiny RISE (2 sparse stages, d 32); clouds of 64 points give about 30 stride-8 tokens.
+TINY_RISE = [
+    "--policy.encoder_widths=[8,16]",
+    "--policy.dim_model=32",
+    "--policy.n_heads=4",
+    "--policy.n_encoder_layers=1",
+    "--policy.dim_feedforward=64",
+    "--policy.action_head.down_dims=[32,64]",
+    "--policy.action_head.diffusion_step_embed_dim=32",
+    "--policy.action_head.num_inference_steps=2",
+]
+
+
+def captured_run(capture: Path, module: str, args: list[str], env: dict | None = None) -> None:
+    """Run ``module`` (its ``__main__``) in a subprocess whose Hub calls land under ``capture``."""
+    full_env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", **(env or {})}
+    proc = subprocess.run([sys.executable, str(CAPTURE), str(capture), module, *args], env=full_env,
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, f"{module} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"

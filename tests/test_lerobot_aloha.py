@@ -100,6 +100,7 @@ def recording(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.slow  # records through LeRobot's env (minutes)
 def test_the_recording_has_lerobots_aloha_features_the_poses_and_unclipped_joint_actions(recording):
     dataset = LeRobotDataset("local/aloha_cube", root=recording)
     recorded = dataset_to_policy_features(dataset.meta.features)

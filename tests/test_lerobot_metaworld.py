@@ -44,6 +44,7 @@ def sidecar(root: Path) -> dict:
     return json.loads((root / "meta" / "ximitator.json").read_text())
 
 
+@pytest.mark.slow  # records through LeRobot's env (minutes)
 def test_the_features_are_lerobots_metaworld_env_plus_the_pose(recording):
     dataset = LeRobotDataset("local/lr_push", root=recording)
     recorded = dataset_to_policy_features(dataset.meta.features)
@@ -57,6 +58,7 @@ def test_the_features_are_lerobots_metaworld_env_plus_the_pose(recording):
     assert info["env_type"] == "metaworld" and info["obs"] is None
 
 
+@pytest.mark.slow  # records through LeRobot's env (minutes)
 def test_each_episode_starts_exactly_where_a_new_lerobot_env_starts_for_its_seed(recording):
     dataset = LeRobotDataset("local/lr_push", root=recording)
     for episode in sidecar(recording)["episodes"]:
@@ -125,6 +127,7 @@ def test_the_same_checkpoint_in_our_metaworld_env_is_refused_before_any_step(che
     assert "Running rollout" not in out  # refused before the first step
 
 
+@pytest.mark.slow  # records through LeRobot's env (minutes)
 def test_the_cards_evaluate_in_lerobots_own_env_without_our_options(recording):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy_config

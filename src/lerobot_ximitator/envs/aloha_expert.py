@@ -252,8 +252,8 @@ class AlohaTransferCubeExpert(AlohaExpert):
 
 
 class AlohaInsertionExpert(AlohaExpert):
-    """Both hands pick from above (the right the peg near its right end, the left the socket near its
-    left end), lift them level to the middle, and the right hand slides the peg along -x into the
+    """Both hands pick from above (the right the peg 3 cm right of its centre, the left the socket 3 cm
+    left of its centre), lift them level to the middle, and the right hand slides the peg along -x into the
     socket, steered by where the peg and the socket actually are."""
 
     socket_meet = np.array([-0.06, 0.5, 0.20])

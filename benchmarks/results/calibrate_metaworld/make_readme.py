@@ -59,6 +59,7 @@ def main() -> None:
         table.append(f"| {task} ({group}) | {100 * k / n:.0f}% ({k}/{n}) | {lo:.0f}-{hi:.0f} | "
                      f"{'yes' if in_range else 'no'} |")  # fmt: skip
     done = len(by_task)
+    status = "" if done == 10 else "; the runner resumes the rest with the same command"
     if len(mid) >= 2:
         remaining = (f"{', '.join(mid)} are in the mid range at 2000 steps: the comparison's second task "
                      f"can be {mid[1]} at the same budget.")  # fmt: skip
@@ -81,10 +82,9 @@ Command (a clean clone of commit 0296311, from its root; one thread per cell):
     HF_HUB_OFFLINE=1 MUJOCO_GL=egl OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \\
       .venv/bin/lerobot-ximitator-reproduce --protocol=calibrate_metaworld --jobs=2
 
-Run 2026-12-17 on a 2-core AMD EPYC (no GPU, torch 2.11 CPU, lerobot 0.6.1), over three sessions,
+Run 2026-12-17/18 on a 2-core AMD EPYC (no GPU, torch 2.11 CPU, lerobot 0.6.1), over several sessions,
 each resuming the last (cells in progress when a session ended were restarted from nothing); the
-third ran it with `--jobs=1`, beside the comparison protocol. {done} of 10 cells are done; the runner
-resumes the rest with the same command. `wall_s` is per cell beside other work: not a speed measurement.
+later ones ran it with `--jobs=1`, beside the comparison protocol. {done} of 10 cells are done{status}. `wall_s` is per cell beside other work: not a speed measurement.
 Files: `results.csv`, `results.md`, `results.png` (the runner's), `cells/<task>.json` (each cell's
 result with its 50 per-episode successes, from its `eval_info.json`); this README is written by
 `make_readme.py <the run's output dir>`, which copies those files first.
@@ -93,7 +93,7 @@ result with its 50 per-episode successes, from its `eval_info.json`); this READM
 
 (Wilson intervals over the 50 episodes.)
 
-{len(mid)} task{"s" if len(mid) != 1 else ""} so far in 25-75%: {", ".join(mid) if mid else "none"}.
+{len(mid)} task{"s" if len(mid) != 1 else ""}{" so far" if done < 10 else ""} in 25-75%: {", ".join(mid) if mid else "none"}.
 At this budget most of the hard tasks are barely learned; {remaining}
 """
     (HERE / "README.md").write_text(text)

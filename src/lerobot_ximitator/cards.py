@@ -252,8 +252,12 @@ def dataset_card_kwargs(dataset_root: str | Path, repo_id: str) -> dict[str, Any
         + f"`observation.object_pose`: per target object 9 values `[tx, ty, tz, R00, "
         f"R10, R20, R01, R11, R21]` (translation, then the first two columns of the rotation matrix), world "
         f"frame; the X- policies learn it as a training target. Targets: {target_text or 'see meta/info.json'}. "
-        f"`meta/ximitator.json` stores the observation settings of the recording.\n\n"
-        f"Train: `lerobot-train --policy.type={policy} --dataset.repo_id={repo_id}`. Evaluate: `lerobot-eval "
+        + (
+            "`meta/ximitator.json` stores the observation settings of the recording.\n\n"
+            if not stock_env
+            else "`meta/ximitator.json` stores each episode's reset seed.\n\n"
+        )
+        + f"Train: `lerobot-train --policy.type={policy} --dataset.repo_id={repo_id}`. Evaluate: `lerobot-eval "
         f"--policy.path=<checkpoint> --env.type={env} --env.task={tasks[0] if tasks else '<task>'} {flags}`."
     )
     return {

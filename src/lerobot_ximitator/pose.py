@@ -50,6 +50,15 @@ def pose_feature_names(n_objects: int, frame: str = "world") -> list[str]:
     return [f"obj{i}.{name}@{frame}" for i in range(n_objects) for name in per_object]
 
 
+def object_pose_feature(n_objects: int, frame: str = "world") -> dict:
+    """The dataset feature of ``observation.object_pose`` for ``n_objects`` targets: float32 (9n,), named."""
+    return {
+        "dtype": "float32",
+        "shape": (POSE_DIM * n_objects,),
+        "names": pose_feature_names(n_objects, frame),
+    }
+
+
 # --------------------------------------------------------------------------------------
 # torch
 # --------------------------------------------------------------------------------------

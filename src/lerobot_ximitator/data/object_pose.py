@@ -14,7 +14,7 @@ from lerobot.datasets.dataset_tools import add_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_ximitator.features import OBJECT_POSE
-from lerobot_ximitator.pose import POSE_DIM, num_objects, pose_feature_names
+from lerobot_ximitator.pose import POSE_DIM, num_objects, object_pose_feature
 
 
 def validate_pose_array(poses: np.ndarray, num_frames: int) -> np.ndarray:
@@ -58,9 +58,5 @@ def add_object_pose(
     if OBJECT_POSE in dataset.meta.features:
         raise ValueError(f"the dataset already has '{OBJECT_POSE}'")
     poses = validate_pose_array(poses, dataset.meta.total_frames)
-    info = {
-        "dtype": "float32",
-        "shape": [poses.shape[1]],
-        "names": pose_feature_names(poses.shape[1] // POSE_DIM, frame),
-    }
+    info = object_pose_feature(poses.shape[1] // POSE_DIM, frame)
     return add_features(dataset, {OBJECT_POSE: (poses, info)}, output_dir=output_dir, repo_id=repo_id)

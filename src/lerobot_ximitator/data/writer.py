@@ -31,7 +31,7 @@ import numpy as np
 from lerobot_ximitator.features import DATASET_SIDECAR, OBJECT_POSE, POINT_CLOUD, point_cloud_feature
 from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.observation.settings import with_carried_info
-from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
+from lerobot_ximitator.pose import object_pose_feature
 
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
 """MetaWorld's (and Fetch's) action entries; Adroit's are its actuated joints."""
@@ -95,11 +95,7 @@ def dataset_features(
         feats[POINT_CLOUD] = point_cloud_feature(o.num_points, o.point_dim)  # stored flat: (P*C,)
     feats.update({
         "observation.state": {"dtype": "float32", "shape": (o.state_dim,), "names": o.state_names},
-        OBJECT_POSE: {
-            "dtype": "float32",
-            "shape": (POSE_DIM * n_objects,),
-            "names": pose_feature_names(n_objects, frame="world"),
-        },
+        OBJECT_POSE: object_pose_feature(n_objects),
         "action": {"dtype": "float32", "shape": (len(action_names),), "names": action_names},
     })  # fmt: skip
     if image_mode != "none":

@@ -35,7 +35,7 @@ from lerobot_ximitator.envs.tasks import (
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.observation.config import ObservationConfig
 from lerobot_ximitator.observation.scene import TargetSpec
-from lerobot_ximitator.pose import POSE_DIM, pose_feature_names
+from lerobot_ximitator.pose import object_pose_feature
 
 
 class EnvFamily:
@@ -80,6 +80,24 @@ class EnvFamily:
         """A scripted expert with ``get_action(env.raw_obs)`` (and maybe ``reset()``, and ``attach(env.sim)``
         for one that steers with the simulator's state); ValueError if none."""
         raise NotImplementedError
+
+
+def stock_layout_features(
+    env_type: str, image_key: str, image_shape: tuple[int, int, int], state_names: list[str],
+    action_names: list[str], image_mode: str, n_objects: int,
+) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """The dataset features of one of LeRobot's env types (one camera, a state, an action) plus the pose."""
+    if image_mode == "none":
+        raise ValueError(
+            f"LeRobot's {env_type} env observes through its camera: record it with "
+            "--dataset.image_mode=video (or image), not none"
+        )
+    return {
+        image_key: {"dtype": image_mode, "shape": image_shape, "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (len(state_names),), "names": state_names},
+        OBJECT_POSE: object_pose_feature(n_objects),
+        "action": {"dtype": "float32", "shape": (len(action_names),), "names": action_names},
+    }
 
 
 class MetaWorldFamily(EnvFamily):
@@ -163,23 +181,10 @@ class LeRobotMetaWorldFamily(MetaWorldFamily):
         return 500  # LeRobot's MetaworldEnv._max_episode_steps, what lerobot-eval runs
 
     def fixed_features(self, image_mode: str, n_objects: int) -> dict[str, dict[str, Any]]:
-        if image_mode == "none":
-            raise ValueError(
-                "LeRobot's metaworld env observes through its camera: record it with "
-                "--dataset.image_mode=video (or image), not none"
-            )
-        names = LEROBOT_METAWORLD_STATE_NAMES
-        return {
-            "observation.image": {
-                "dtype": image_mode, "shape": LEROBOT_METAWORLD_IMAGE, "names": ["height", "width", "channels"],
-            },
-            "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
-            OBJECT_POSE: {
-                "dtype": "float32", "shape": (POSE_DIM * n_objects,),
-                "names": pose_feature_names(n_objects, frame="world"),
-            },
-            "action": {"dtype": "float32", "shape": (4,), "names": self.action_names("")},
-        }  # fmt: skip
+        return stock_layout_features(
+            self.env_type, "observation.image", LEROBOT_METAWORLD_IMAGE, LEROBOT_METAWORLD_STATE_NAMES,
+            self.action_names(""), image_mode, n_objects,
+        )  # fmt: skip
 
     def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
         from lerobot_ximitator.envs.lerobot_metaworld import LeRobotMetaWorldRecording
@@ -209,23 +214,10 @@ class LeRobotAlohaFamily(EnvFamily):
         return aloha_joint_names()
 
     def fixed_features(self, image_mode: str, n_objects: int) -> dict[str, dict[str, Any]]:
-        if image_mode == "none":
-            raise ValueError(
-                "LeRobot's aloha env observes through its top camera: record it with "
-                "--dataset.image_mode=video (or image), not none"
-            )
         names = aloha_joint_names()
-        return {
-            "observation.images.top": {
-                "dtype": image_mode, "shape": LEROBOT_ALOHA_IMAGE, "names": ["height", "width", "channels"],
-            },
-            "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
-            OBJECT_POSE: {
-                "dtype": "float32", "shape": (POSE_DIM * n_objects,),
-                "names": pose_feature_names(n_objects, frame="world"),
-            },
-            "action": {"dtype": "float32", "shape": (len(names),), "names": names},
-        }  # fmt: skip
+        return stock_layout_features(
+            self.env_type, "observation.images.top", LEROBOT_ALOHA_IMAGE, names, names, image_mode, n_objects
+        )
 
     def make_env(self, task: str, obs: ObservationConfig, episode_length: int | None) -> Any:
         from lerobot_ximitator.envs.lerobot_aloha import LeRobotAlohaRecording

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_ximitator.envs.lerobot_metaworld import as_float32_state
 from lerobot_ximitator.observation.scene import TargetSpec
 
 LEROBOT_ALOHA_FPS = 50
@@ -93,7 +94,7 @@ class LeRobotAlohaRecording:
         obs, _ = self.aloha_env.reset(seed=seed)
         if self._targets is None:
             self._targets = [resolve_target(self.sim.model.ptr, s, self.task) for s in self._target_specs]
-        self.raw_obs = obs = _as_float32_state(obs)
+        self.raw_obs = obs = as_float32_state(obs)
         return obs, {"object_pose": self._object_pose(), "is_success": False}
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
@@ -101,7 +102,8 @@ class LeRobotAlohaRecording:
 
         gym-aloha's own ``step`` renders three 480x640 cameras (``top``, ``angle``, ``front_close``) and
         observes ``top`` only: here the physics steps as there (:func:`step_physics`) and ``top`` is
-        rendered with the same call, a third of the cost; a test checks both give the same observation.
+        rendered with the same call, 0.37x the time (benchmarks/results/lerobot_envs.txt); a test
+        checks both give the same observation.
         Never ends the episode itself.
         """
         action = np.asarray(action, dtype=np.float32)
@@ -111,7 +113,7 @@ class LeRobotAlohaRecording:
         physics, task = self.sim, self.aloha_env._env.task
         top = physics.render(height=LEROBOT_ALOHA_IMAGE[0], width=LEROBOT_ALOHA_IMAGE[1], camera_id="top")
         obs = {"pixels": {"top": top}, "agent_pos": task.get_qpos(physics)}
-        self.raw_obs = obs = _as_float32_state(obs)
+        self.raw_obs = obs = as_float32_state(obs)
         out = {"is_success": reward == SUCCESS_REWARD, "object_pose": self._object_pose()}
         return obs, reward, False, False, out
 
@@ -123,11 +125,6 @@ class LeRobotAlohaRecording:
 
     def close(self) -> None:
         self.aloha_env.close()
-
-
-def _as_float32_state(obs: dict[str, Any]) -> dict[str, Any]:
-    # lerobot-eval's preprocess_observation casts the float64 state to float32 before any policy sees it
-    return {**obs, "agent_pos": np.asarray(obs["agent_pos"], dtype=np.float32)}
 
 
 def step_physics(aloha_env: Any, action: np.ndarray) -> float:

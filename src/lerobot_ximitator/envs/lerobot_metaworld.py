@@ -37,7 +37,8 @@ LEROBOT_METAWORLD_STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper_distance
 """Names of ``observation.state`` in LeRobot's metaworld layout: MetaWorld's observation entries 0-3."""
 
 
-def _as_float32_state(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def as_float32_state(obs: dict[str, Any]) -> dict[str, Any]:
+    """``obs`` with its ``agent_pos`` as float32 (LeRobot's metaworld and aloha envs give float64)."""
     # LeRobot's env gives float64; lerobot-eval's preprocess_observation casts it to float32 before
     # any policy sees it, and the dataset stores float32: the same numbers either way.
     return {**obs, "agent_pos": np.asarray(obs["agent_pos"], dtype=np.float32)}
@@ -77,8 +78,9 @@ class LeRobotMetaWorldRecording:
 
         A fresh LeRobot env at every reset, because a reused one is not a function of the seed alone:
         MetaWorld's reset puts the arm back with the same joint positions, but the image after it still
-        depends (measured: 6 pixels off by 1 of 255) on where the previous episode left the arm. Fresh,
-        each episode's first frame is exactly what ``lerobot-eval`` shows for that seed in a new env.
+        depends on where the previous episode left the arm (measured: 6 pixels off by 1 of 255,
+        benchmarks/results/lerobot_envs.txt). Fresh, each episode's first frame is exactly what
+        ``lerobot-eval`` shows for that seed in a new env.
         """
         from lerobot.envs.metaworld import MetaworldEnv
 
@@ -88,7 +90,7 @@ class LeRobotMetaWorldRecording:
             self.lerobot_env.close()
             self.lerobot_env = MetaworldEnv(task=self.task, obs_type="pixels_agent_pos")
         obs, _ = self.lerobot_env.reset(seed=seed)
-        obs = _as_float32_state(obs)
+        obs = as_float32_state(obs)
         if self._targets is None:
             self._targets = resolve_targets(self.sim.model, self.task)
         self.raw_obs = self.sim._get_obs()  # equals what MetaWorld's reset returned (LeRobot drops it)
@@ -107,7 +109,7 @@ class LeRobotMetaWorldRecording:
             )
         raw, reward, _, truncated, info = self.sim.step(action)
         self.raw_obs = raw
-        obs = _as_float32_state(self.lerobot_env._format_raw_obs(raw))
+        obs = as_float32_state(self.lerobot_env._format_raw_obs(raw))
         out = {"is_success": bool(info.get("success", 0.0)), "object_pose": self._object_pose()}
         return obs, float(reward), False, bool(truncated), out
 

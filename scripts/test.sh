@@ -1,7 +1,15 @@
 #!/usr/bin/env bash
 # Set up (if needed) and run the test suite, offline, rendering MuJoCo on the CPU.
+# The tests run in parallel workers (pytest-xdist), one per core up to 4 (TEST_WORKERS=N to choose,
+# TEST_WORKERS=0 for one process), each torch on one intra-op thread: most of the suite's time is
+# starting lerobot-train / lerobot-eval processes, which use one core each, and two torch pools on
+# two cores run several times slower than their sum.
+# --dist loadfile keeps each test file on one worker, so that a file's recordings and checkpoints
+# (module-scoped fixtures) are made once, not once per worker.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
-exec .venv/bin/python -m pytest -q --durations=25 tests "$@"
+export HF_HUB_OFFLINE=1 MUJOCO_GL=egl OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+cores=$(nproc)
+workers=${TEST_WORKERS:-$((cores < 4 ? cores : 4))}
+exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile --durations=25 tests "$@"

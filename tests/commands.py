@@ -13,6 +13,8 @@ BIN = Path(sys.executable).parent
 """The venv's bin folder: lerobot-train, lerobot-eval, lerobot-ximitator-*."""
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
+TRAIN_EACH = Path(__file__).with_name("train_each.py")
+"""Runs lerobot-train's own entry point on several datasets or settings in one process (tests/train_each.py)."""
 CAPTURE = Path(__file__).with_name("hub_capture.py")
 """Runs a module with its Hugging Face Hub calls captured into a folder (tests/hub_capture.py)."""
 
@@ -44,6 +46,9 @@ def tiny_train_args(dataset_root: Path, output_dir: Path, policy_type: str, step
         "--policy.action_head.num_inference_steps=2",
     ]
 
+
+REACH_POINTS_OBS = ["--obs.num_points=64"]
+"""Recorder flags of conftest's ``reach_points`` recording: a 64-point xyz cloud, no image."""
 
 # A tiny ACT: every test, benchmark and script passes pretrained_backbone_weights=null (no downloads here).
 TINY_ACT = [

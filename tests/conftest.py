@@ -17,6 +17,21 @@ RECORDED_SEED = 3
 RECORDED_EPISODES = 2
 
 
+@pytest.fixture()
+def two_torch_threads():
+    """torch on two intra-op threads for the test, as on a 2-core machine by default.
+
+    scripts/test.sh runs the suite in parallel workers with OMP_NUM_THREADS=1 (two torch pools on two
+    cores run several times slower than their sum); the tests whose point is what happens across thread
+    counts (the pose branch's worker, the frame cache's build) take back a second thread with this."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def recorded_dataset(tmp_path_factory: pytest.TempPathFactory):
     """A finished 2-episode pick-place-v3 recording (video images), shared by the recorder tests.
@@ -84,4 +99,17 @@ def reach_cameras(tmp_path_factory: pytest.TempPathFactory) -> Path:
         env={**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-4000:]
+    return data
+
+
+@pytest.fixture(scope="session")
+def reach_points(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 reach-v3 demos (seed 0, ``local/reach``) with a 64-point cloud and no image: the data the
+    x_dp3 / x_rise end-to-end, eval and Hub tests train on (read only: copy it to change it)."""
+    from commands import BIN, REACH_POINTS_OBS, run
+
+    data = Path(tmp_path_factory.mktemp("reach_points")) / "reach"
+    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
+         "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
+         "--progress=false", *REACH_POINTS_OBS])  # fmt: skip
     return data

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 from pathlib import Path
 
@@ -28,6 +29,14 @@ POLICIES = {
 }
 
 
+def free_port() -> int:
+    """A port nobody listens on now: the suite's workers run these tests side by side, and two
+    rendezvous on accelerate's default port 29500 would collide."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("policy_type", sorted(POLICIES))
 def test_two_processes_train_as_one(policy_type, reach_cameras, tmp_path):
@@ -35,7 +44,8 @@ def test_two_processes_train_as_one(policy_type, reach_cameras, tmp_path):
     out, probe = tmp_path / "train", tmp_path / "probe"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
     cmd = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes=2", "--num_machines=1",
-           "--mixed_precision=no", "--dynamo_backend=no", str(PROBE), str(probe),
+           "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={free_port()}",
+           str(PROBE), str(probe),
            f"--policy.type={policy_type}", "--dataset.repo_id=local/reach", f"--dataset.root={reach}",
            f"--output_dir={out}", f"--steps={STEPS}", "--batch_size=2", f"--save_freq={STEPS}", "--log_freq=1",
            "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false",

@@ -18,6 +18,9 @@ from common import env_obs, make_policy, make_rise, make_x_act, small_head, x_ac
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 
+# the pose branch runs on one intra-op thread inline and on its worker: test it from a caller with two
+pytestmark = pytest.mark.usefixtures("two_torch_threads")
+
 
 def _x_dp3(async_pose_branch: bool = True):
     inter = InteractionConfig(pose_head=small_head(), async_pose_branch=async_pose_branch)

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from commands import TRAIN_EACH
 
 from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_INFO_FEATURE, DATASET_INFO_KEY, POINT_CLOUD
 from lerobot_ximitator.observation.settings import read_dataset_observation_settings
@@ -152,7 +153,7 @@ def trained(edited) -> Path:
     """Two stock lerobot-train steps of x_dp3 on each edited dataset: checkpoints under ``<i>/``."""
     out = edited["tmp"] / "train"
     specs = [f"local/{name}={edited[name]}" + TRAIN_EXTRA.get(name, "") for name in TRAINED]
-    proc = run([sys.executable, Path(__file__).parent / "train_each.py", out, *specs, "--", *TRAIN_ARGS])
+    proc = run([sys.executable, TRAIN_EACH, out, *specs, "--", *TRAIN_ARGS])
     assert proc.stdout.count("=== training on") == len(TRAINED)
     return out
 

@@ -136,7 +136,7 @@ def test_lerobot_train_resume_continues_the_ema_exactly(tmp_path):
     and then creates the DataLoader iterator, which draws its base seed from that RNG, so the diffusion
     noise after a resume is not the uninterrupted run's (seen: bit-identical states at step 3, the
     torch RNG state and weights differ from step 4 on, by about one step's update)."""
-    from test_train_e2e import tiny_train_args
+    from commands import tiny_train_args
     from tiny_dataset import make_tiny_dataset
 
     root = tmp_path / "ds"

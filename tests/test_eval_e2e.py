@@ -21,14 +21,10 @@ ENV_ARGS = [
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
-    """Record 2 reach-v3 demos (64 points, no image) and train a tiny x_dp3 for 2 steps."""
-    tmp = tmp_path_factory.mktemp("e2e")
-    data = tmp / "reach"
-    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
-         "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
-         "--obs.num_points=64", "--progress=false"])  # fmt: skip
-    train = tmp / "train"
+def checkpoint(reach_points, tmp_path_factory) -> Path:
+    """A tiny x_dp3 trained for 2 steps on 2 reach-v3 demos (64 points, no image)."""
+    data = reach_points
+    train = tmp_path_factory.mktemp("e2e") / "train"
     args = tiny_train_args(data, train, "x_dp3", steps=2)
     args[2] = "--dataset.repo_id=local/reach"
     run(args)

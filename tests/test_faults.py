@@ -57,7 +57,7 @@ def _final_state(output_dir: Path) -> dict[str, torch.Tensor]:
 
 @pytest.mark.slow
 def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_there(tmp_path):
-    from test_train_e2e import tiny_train_args
+    from commands import tiny_train_args
     from tiny_dataset import make_tiny_dataset
 
     root = tmp_path / "ds"

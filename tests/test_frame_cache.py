@@ -209,7 +209,9 @@ def test_the_off_switch_and_a_dataset_without_videos_keep_lerobots_reader(video,
 
 @pytest.mark.parametrize("return_uint8", [True, False])
 @pytest.mark.parametrize("episodes", [None, [1], [2, 0]])
-def test_every_item_equals_lerobots_and_comes_from_memory(video, monkeypatch, return_uint8, episodes):
+def test_every_item_equals_lerobots_and_comes_from_memory(
+    video, monkeypatch, return_uint8, episodes, two_torch_threads
+):
     cached = build(video, cached=True, return_uint8=return_uint8, episodes=episodes)
     reference = build(video, cached=False, return_uint8=return_uint8, episodes=episodes)
     threads = torch.get_num_threads()

@@ -23,13 +23,10 @@ EVAL_ENV = ["--env.type=x_metaworld", "--env.task=reach-v3", "--env.episode_leng
 
 
 @pytest.fixture(scope="module")
-def pushed(tmp_path_factory):
-    """Record 2 reach-v3 demos (64 points), train x_dp3 2 steps with push_to_hub=true, capture the push."""
+def pushed(reach_points, tmp_path_factory):
+    """x_dp3 trained 2 steps on 2 reach-v3 demos (64 points) with push_to_hub=true, the push captured."""
     tmp = tmp_path_factory.mktemp("hub")
-    data = tmp / "reach"
-    run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
-         "--dataset.repo_id=tester/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
-         "--obs.num_points=64", "--progress=false"])  # fmt: skip
+    data = reach_points
     args = tiny_train_args(data, tmp / "train", "x_dp3", steps=2)[1:]
     args[1] = "--dataset.repo_id=tester/reach"
     args = [a for a in args if a != "--policy.push_to_hub=false"]

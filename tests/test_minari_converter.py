@@ -202,7 +202,7 @@ def test_clear_errors(minari_home, tmp_path):
 
 @pytest.mark.slow
 def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, tmp_path):
-    from test_train_e2e import tiny_train_args
+    from commands import tiny_train_args
 
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "MINARI_DATASETS_PATH": str(minari_home)}
     data = tmp_path / "door"

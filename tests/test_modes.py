@@ -8,12 +8,12 @@ mode trains and acts.
 
 from __future__ import annotations
 
-import os
-import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
-from commands import tiny_train_args
+from commands import TRAIN_EACH, run, tiny_train_args
 from common import (
     env_obs,
     make_policy,
@@ -181,23 +181,45 @@ def test_mba_cascade_conditions_the_actions_on_the_pose_heads_own_sample(policy_
     assert torch.equal(inter.history.poses, policy.executed(fed[1])[:, -inter.config.n_cond_steps :])
 
 
+TRAINED_MODES = sorted(set(MODES) - {"bidirectional"})  # bidirectional: test_train_e2e.py
+
+
+@pytest.fixture(scope="module")
+def mode_checkpoints(tmp_path_factory) -> dict[str, Path]:
+    """x_dp3 trained 3 steps in each mode of TRAINED_MODES by lerobot-train's own entry point, the modes one
+    after another in one process (tests/train_each.py): ``{mode: pretrained_model folder}``."""
+    tmp = tmp_path_factory.mktemp("modes")
+    root = tmp / "ds"
+    make_tiny_dataset(root, num_episodes=2, episode_length=20)
+    out = tmp / "train"
+    per_run = ("--dataset.", "--output_dir")  # train_each.py sets these for each run
+    args = [a for a in tiny_train_args(root, out, "x_dp3", steps=3)[1:] if not a.startswith(per_run)]
+    specs = [f"local/tiny={root}::--policy.interaction.mode={mode}" for mode in TRAINED_MODES]
+    run(
+        [
+            sys.executable,
+            str(TRAIN_EACH),
+            str(out),
+            *specs,
+            "--",
+            *args,
+            "--policy.interaction.n_cond_steps=4",
+        ]
+    )
+    return {
+        mode: out / str(i) / "checkpoints" / "last" / "pretrained_model"
+        for i, mode in enumerate(TRAINED_MODES)
+    }
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", sorted(set(MODES) - {"bidirectional"}))  # bidirectional: test_train_e2e.py
-def test_every_mode_trains_with_lerobot_train_then_acts(mode, tmp_path):
+@pytest.mark.parametrize("mode", TRAINED_MODES)
+def test_every_mode_trains_with_lerobot_train_then_acts(mode, mode_checkpoints):
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
 
-    root = tmp_path / "ds"
-    make_tiny_dataset(root, num_episodes=2, episode_length=20)
-    out = tmp_path / "train"
-    args = tiny_train_args(root, out, "x_dp3", steps=3) + [f"--policy.interaction.mode={mode}",
-                                                         "--policy.interaction.n_cond_steps=4"]  # fmt: skip
-    proc = subprocess.run(
-        args, env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True, timeout=600
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    ckpt = mode_checkpoints[mode]
     policy = XDP3Policy.from_pretrained(ckpt)
     assert policy.config.interaction.mode == mode
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))

@@ -6,9 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from commands import BIN, LEROBOT_TRAIN, TINY_RISE, run
+from commands import BIN, LEROBOT_TRAIN, REACH_POINTS_OBS, TINY_RISE, run
 
-OBS = {"xyz": ["--obs.num_points=64"], "rgb": ["--obs.num_points=64", "--obs.use_rgb=true"]}
+OBS = {"xyz": REACH_POINTS_OBS, "rgb": ["--obs.num_points=64", "--obs.use_rgb=true"]}
 POLICIES = {
     "rise": ("rgb", ["--policy.use_point_color=true"]),
     "x_rise": ("xyz", ["--policy.interaction.n_cond_steps=4"]),
@@ -22,14 +22,15 @@ def env_args(colour: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory) -> dict[str, Path]:
+def checkpoints(reach_points, tmp_path_factory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("rise")
     out = {}
     for policy_type, (colour, extra) in POLICIES.items():
-        data = tmp / f"reach_{colour}"
-        run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
-             f"--dataset.repo_id=local/reach_{colour}", f"--dataset.root={data}", "--dataset.image_mode=none",
-             "--progress=false", *OBS[colour]])  # fmt: skip
+        data = reach_points if colour == "xyz" else tmp / f"reach_{colour}"  # conftest's, recorded once
+        if colour == "rgb":
+            run([str(BIN / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=2", "--seed=0",
+                 f"--dataset.repo_id=local/reach_{colour}", f"--dataset.root={data}", "--dataset.image_mode=none",
+                 "--progress=false", *OBS[colour]])  # fmt: skip
         train = tmp / f"train_{policy_type}"
         proc = run([str(LEROBOT_TRAIN), f"--policy.type={policy_type}", f"--dataset.repo_id=local/reach_{colour}",
                     f"--dataset.root={data}", f"--output_dir={train}", "--steps=2", "--batch_size=2", "--save_freq=2",

@@ -15,6 +15,8 @@ BIN = Path(sys.executable).parent
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 TRAIN_EACH = Path(__file__).with_name("train_each.py")
 """Runs lerobot-train's own entry point on several datasets or settings in one process (tests/train_each.py)."""
+ONE_PROCESS = Path(__file__).with_name("one_process.py")
+"""Runs a command's entry point several times in one process (tests/one_process.py)."""
 CAPTURE = Path(__file__).with_name("hub_capture.py")
 """Runs a module with its Hugging Face Hub calls captured into a folder (tests/hub_capture.py)."""
 
@@ -81,3 +83,13 @@ def captured_run(capture: Path, module: str, args: list[str], env: dict | None =
     proc = subprocess.run([sys.executable, str(CAPTURE), str(capture), module, *args], env=full_env,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0, f"{module} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+
+
+def run_in_one_process(module: str, calls: list[list[str]], timeout: int = 900) -> list[str]:
+    """Run ``module.main()`` once per argument list, all in one subprocess (tests/one_process.py); returns
+    each call's stdout."""
+    args = [sys.executable, str(ONE_PROCESS), module]
+    for i, call in enumerate(calls):
+        args += ([] if i == 0 else ["---"]) + [str(a) for a in call]
+    out = run(args, timeout=timeout).stdout
+    return [chunk.partition("\n")[2] for chunk in out.split("=== call ")[1:]]

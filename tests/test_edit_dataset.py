@@ -1,7 +1,8 @@
 """Our datasets are standard LeRobot datasets: every ``lerobot-edit-dataset`` operation works on them,
 the result trains with stock ``lerobot-train``, and what the policies need travels with the edit.
 
-Each operation runs through LeRobot's own CLI on tiny recordings made by ``lerobot-ximitator-record``
+Each operation runs through LeRobot's own CLI entry point (all in one process; the refused merge as the
+``lerobot-edit-dataset`` command itself) on tiny recordings made by ``lerobot-ximitator-record``
 (a 64-point cloud and two video cameras; one with PNG images for ``convert_image_to_video``; an RGB-D
 one for the depth path). After every edit, ``meta/info.json`` still holds the recording's observation
 settings (``features["observation.state"]["info"]["ximitator"]``) and a policy trained on the result
@@ -18,7 +19,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from commands import TRAIN_EACH
+from commands import TRAIN_EACH, run_in_one_process
 
 from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_INFO_FEATURE, DATASET_INFO_KEY, POINT_CLOUD
 from lerobot_ximitator.observation.settings import read_dataset_observation_settings
@@ -47,14 +48,6 @@ def record(root: Path, repo_id: str, episodes: int, *extra: str) -> Path:
     return root
 
 
-def edit(repo_id: str, root: Path, operation: str, *args: str, new: tuple[str, Path] | None = None, ok=True):
-    """``lerobot-edit-dataset`` on ``root``; in place (LeRobot keeps a backup) unless ``new`` is given."""
-    new_repo_id, new_root = new or (repo_id, root)
-    return run([BIN / "lerobot-edit-dataset", f"--repo_id={repo_id}", f"--root={root}",
-                f"--new_repo_id={new_repo_id}", f"--new_root={new_root}", f"--operation.type={operation}",
-                *args], ok=ok)  # fmt: skip
-
-
 def info_json(root: Path) -> dict:
     return json.loads((root / "meta" / "info.json").read_text())
 
@@ -68,69 +61,34 @@ def in_place_copy(src: Path, dst: Path) -> Path:
     return dst
 
 
+EDIT_MODULE = "lerobot.scripts.lerobot_edit_dataset"
+"""What the lerobot-edit-dataset command runs: the fixture runs every edit through it in one process."""
+
+
+def edit_args(
+    repo_id: str, root: Path, operation: str, *args: str, new: tuple[str, Path] | None = None
+) -> list:
+    """lerobot-edit-dataset's arguments for ``operation`` on ``root``; in place (LeRobot keeps a backup)
+    unless ``new`` is given."""
+    new_repo_id, new_root = new or (repo_id, root)
+    return [f"--repo_id={repo_id}", f"--root={root}", f"--new_repo_id={new_repo_id}", f"--new_root={new_root}",
+            f"--operation.type={operation}", *args]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def edited(tmp_path_factory) -> dict:
-    """The recordings, and every lerobot-edit-dataset operation applied to them: ``{name: root}``."""
+    """The recordings, and every lerobot-edit-dataset operation applied to them: ``{name: root}``.
+
+    The edits run one after another through LeRobot's own entry point in one process (tests/one_process.py):
+    each is the stock command, and the suite pays LeRobot's imports once instead of eleven times."""
     tmp = tmp_path_factory.mktemp("edit")
     src = record(
         tmp / "src", "local/src", 3, "--dataset.image_mode=video", "--obs.cameras=[corner2,gripperPOV]"
     )
     png = record(tmp / "png", "local/png", 2, "--dataset.image_mode=image", "--obs.cameras=[corner2]")
-    out = {"source": src}
-
-    edit(
-        "local/src", src, "delete_episodes", "--operation.episode_indices=[1]", new=("local/del", tmp / "del")
-    )
-    out["delete_episodes"] = tmp / "del"
-    edit(
-        "local/src",
-        src,
-        "split",
-        '--operation.splits={"train": 0.67, "val": 0.33}',
-        new=("local/split", tmp / "split"),
-    )
-    out["split"] = tmp / "split" / "train"
-    run([BIN / "lerobot-edit-dataset", "--repo_id=local/merged", "--new_repo_id=local/merged",
-         f"--new_root={tmp / 'merged'}", "--operation.type=merge", "--operation.repo_ids=[local/src,local/del]",
-         f"--operation.roots=[{src},{tmp / 'del'}]"])  # fmt: skip
-    out["merge"] = tmp / "merged"
-    edit("local/src", src, "remove_feature", "--operation.feature_names=[observation.images.gripperPOV]",
-         new=("local/removed", tmp / "removed"))  # fmt: skip
-    out["remove_feature"] = tmp / "removed"
-    root = in_place_copy(src, tmp / "tasks")
-    edit("local/src", root, "modify_tasks", "--operation.new_task=reach the red goal")
-    out["modify_tasks"] = root
-    edit(
-        "local/png",
-        png,
-        "convert_image_to_video",
-        "--operation.num_workers=1",
-        new=("local/video", tmp / "video"),
-    )
-    out["convert_image_to_video"] = tmp / "video"
-    root = in_place_copy(src, tmp / "stats")
-    edit("local/src", root, "recompute_stats", "--operation.overwrite=true")
-    out["recompute_stats"] = root
-    root = in_place_copy(src, tmp / "reencoded")
-    edit("local/src", root, "reencode_videos", "--operation.overwrite=true")
-    out["reencode_videos"] = root
-    out["info"] = edit("local/src", src, "info", "--operation.show_features=true").stdout
-
     # RGB-D: edit the depth recording, then make its clouds; meta/calibration.json does not survive the
     # edit, the calibration in meta/info.json does
     rgbd = record(tmp / "rgbd", "local/rgbd", 2, "--obs.depth=true")
-    edit(
-        "local/rgbd",
-        rgbd,
-        "delete_episodes",
-        "--operation.episode_indices=[0]",
-        new=("local/rgbd1", tmp / "rgbd1"),
-    )
-    assert not (tmp / "rgbd1" / CALIBRATION_FILE).exists()
-    run([BIN / "lerobot-ximitator-depth-to-cloud", "--repo_id=local/rgbd1", f"--root={tmp / 'rgbd1'}",
-         "--output.repo_id=local/depth_cloud", f"--output.root={tmp / 'depth_cloud'}", "--progress=false"])  # fmt: skip
-    out["depth_to_cloud"] = tmp / "depth_cloud"
-
     # A dataset made elsewhere, given poses with add_object_pose, then edited
     from tiny_dataset import make_tiny_dataset
 
@@ -141,9 +99,106 @@ def edited(tmp_path_factory) -> dict:
         "numpy"
     )
     add_object_pose(plain, poses["observation.object_pose"], output_dir=tmp / "posed", repo_id="local/tiny")
-    edit("local/tiny", tmp / "posed", "delete_episodes", "--operation.episode_indices=[2]",
-         new=("local/posed_del", tmp / "posed_del"))  # fmt: skip
-    out["add_object_pose"] = tmp / "posed_del"
+    in_place = {name: in_place_copy(src, tmp / name) for name in ("tasks", "stats", "reencoded")}
+
+    out = {"source": src}
+    edits = {  # name: (arguments, the edited dataset's root)
+        "delete_episodes": (
+            edit_args(
+                "local/src",
+                src,
+                "delete_episodes",
+                "--operation.episode_indices=[1]",
+                new=("local/del", tmp / "del"),
+            ),
+            tmp / "del",
+        ),  # fmt: skip
+        "split": (
+            edit_args(
+                "local/src",
+                src,
+                "split",
+                '--operation.splits={"train": 0.67, "val": 0.33}',
+                new=("local/split", tmp / "split"),
+            ),
+            tmp / "split" / "train",
+        ),  # fmt: skip
+        "merge": (
+            [
+                "--repo_id=local/merged",
+                "--new_repo_id=local/merged",
+                f"--new_root={tmp / 'merged'}",
+                "--operation.type=merge",
+                "--operation.repo_ids=[local/src,local/del]",
+                f"--operation.roots=[{src},{tmp / 'del'}]",
+            ],
+            tmp / "merged",
+        ),  # fmt: skip
+        "remove_feature": (
+            edit_args(
+                "local/src",
+                src,
+                "remove_feature",
+                "--operation.feature_names=[observation.images.gripperPOV]",
+                new=("local/removed", tmp / "removed"),
+            ),
+            tmp / "removed",
+        ),  # fmt: skip
+        "modify_tasks": (
+            edit_args(
+                "local/src", in_place["tasks"], "modify_tasks", "--operation.new_task=reach the red goal"
+            ),
+            in_place["tasks"],
+        ),  # fmt: skip
+        "convert_image_to_video": (
+            edit_args(
+                "local/png",
+                png,
+                "convert_image_to_video",
+                "--operation.num_workers=1",
+                new=("local/video", tmp / "video"),
+            ),
+            tmp / "video",
+        ),  # fmt: skip
+        "recompute_stats": (
+            edit_args("local/src", in_place["stats"], "recompute_stats", "--operation.overwrite=true"),
+            in_place["stats"],
+        ),  # fmt: skip
+        "reencode_videos": (
+            edit_args("local/src", in_place["reencoded"], "reencode_videos", "--operation.overwrite=true"),
+            in_place["reencoded"],
+        ),  # fmt: skip
+        "info": (edit_args("local/src", src, "info", "--operation.show_features=true"), None),
+        "rgbd": (
+            edit_args(
+                "local/rgbd",
+                rgbd,
+                "delete_episodes",
+                "--operation.episode_indices=[0]",
+                new=("local/rgbd1", tmp / "rgbd1"),
+            ),
+            tmp / "rgbd1",
+        ),  # fmt: skip
+        "add_object_pose": (
+            edit_args(
+                "local/tiny",
+                tmp / "posed",
+                "delete_episodes",
+                "--operation.episode_indices=[2]",
+                new=("local/posed_del", tmp / "posed_del"),
+            ),
+            tmp / "posed_del",
+        ),  # fmt: skip
+    }
+    outputs = run_in_one_process(EDIT_MODULE, [args for args, _ in edits.values()])
+    assert len(outputs) == len(edits)  # every edit ran
+    out.update({name: root for name, (_, root) in edits.items() if root is not None})
+    out["info"] = outputs[list(edits).index("info")]
+
+    assert not (tmp / "rgbd1" / CALIBRATION_FILE).exists()
+    run([BIN / "lerobot-ximitator-depth-to-cloud", "--repo_id=local/rgbd1", f"--root={tmp / 'rgbd1'}",
+         "--output.repo_id=local/depth_cloud", f"--output.root={tmp / 'depth_cloud'}", "--progress=false"])  # fmt: skip
+    out["depth_to_cloud"] = tmp / "depth_cloud"
     out["tmp"] = tmp
     return out
 

@@ -17,6 +17,8 @@ TRAIN_EACH = Path(__file__).with_name("train_each.py")
 """Runs lerobot-train's own entry point on several datasets or settings in one process (tests/train_each.py)."""
 ONE_PROCESS = Path(__file__).with_name("one_process.py")
 """Runs a command's entry point several times in one process (tests/one_process.py)."""
+CAPPED_EVAL = Path(__file__).with_name("capped_eval.py")
+"""lerobot-eval with LeRobot's MetaWorld env capped at fewer steps (tests/capped_eval.py)."""
 CAPTURE = Path(__file__).with_name("hub_capture.py")
 """Runs a module with its Hugging Face Hub calls captured into a folder (tests/hub_capture.py)."""
 

@@ -8,12 +8,13 @@ LeRobot's own env shows after ``reset(seed)`` for that episode's seed.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from commands import BIN, LEROBOT_TRAIN, TINY_ACT, run
+from commands import BIN, CAPPED_EVAL, LEROBOT_TRAIN, TINY_ACT, run
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
 from lerobot.envs.metaworld import MetaworldEnv
@@ -106,10 +107,12 @@ def checkpoint(recording, tmp_path_factory) -> Path:
 def test_x_act_trained_on_it_runs_in_stock_lerobot_eval_metaworld(checkpoint, tmp_path):
     config = json.loads((checkpoint / "config.json").read_text())
     assert config["dataset_env_type"] == "metaworld" and config["observation_settings"] is None
-    # one whole episode: LeRobot's env ends only on success or after its 500 steps
-    run([str(BIN / "lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
-         f"--env.task=metaworld-{TASK}", "--eval.n_episodes=1", "--eval.batch_size=1", "--seed=0",
-         f"--output_dir={tmp_path / 'eval'}"], timeout=900)  # fmt: skip
+    # one episode, capped at 40 steps (LeRobot's env ends only on success or after its 500 steps, minutes
+    # here): tests/capped_eval.py sets the cap and runs lerobot-eval's own main
+    proc = run([sys.executable, str(CAPPED_EVAL), "40", f"--policy.path={checkpoint}", "--policy.device=cpu",
+                "--env.type=metaworld", f"--env.task=metaworld-{TASK}", "--eval.n_episodes=1", "--eval.batch_size=1",
+                "--seed=0", f"--output_dir={tmp_path / 'eval'}"])  # fmt: skip
+    assert "Running rollout with at most 40 steps" in proc.stdout + proc.stderr
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
 

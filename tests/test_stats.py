@@ -7,7 +7,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from lerobot_ximitator.cli.reproduce import ReproduceConfig, VariantSpec
-from lerobot_ximitator.cli.reproduce_report import comparison_tables
+from lerobot_ximitator.cli.reproduce_report import comparison_tables, markdown_table
 from lerobot_ximitator.stats import mean_interval, paired_bootstrap, wilson_interval
 
 
@@ -89,6 +89,12 @@ def test_comparison_tables_report_pairs_and_the_oracle():
     assert "| x_dp3 - dp3 | 25.0 [" in text and text.count("| +25, +25 |") == 2
     assert "| x_dp3 with true past poses - x_dp3 | 25.0 [" in text
     assert comparison_tables(rows, _cfg()) == ""
+
+
+@pytest.mark.parametrize(("episodes", "points"), [(50, 7), (100, 5), (400, 2)])
+def test_the_tables_binomial_note_is_for_the_protocols_episode_count(episodes, points):
+    text = markdown_table([], _cfg(eval_episodes=episodes))
+    assert f"sqrt(p(1-p)/{episodes}) ({points} points at p = 0.5)" in text
 
 
 def test_protocol_refuses_unknown_or_non_x_names_in_compare_and_oracle():

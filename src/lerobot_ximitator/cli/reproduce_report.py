@@ -9,6 +9,7 @@ seeds and the paired differences with a bootstrap interval over seeds and episod
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -65,7 +66,7 @@ def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
         f"{cfg.steps} training steps at batch {cfg.batch_size}, {cfg.eval_episodes} evaluation episodes per cell "
         f"(env seeds from {cfg.eval_seed}), seeds {cfg.seeds}. The std is over training seeds (n in brackets); with "
         f"{cfg.eval_episodes} episodes a success rate p alone has a binomial std of about "
-        f"sqrt(p(1-p)/{cfg.eval_episodes}) (7 points at p = 0.5 and 50 episodes).",
+        f"sqrt(p(1-p)/{cfg.eval_episodes}) ({100 * math.sqrt(0.25 / cfg.eval_episodes):.0f} points at p = 0.5).",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),

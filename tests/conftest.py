@@ -113,3 +113,17 @@ def reach_points(tmp_path_factory: pytest.TempPathFactory) -> Path:
          "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=none",
          "--progress=false", *REACH_POINTS_OBS])  # fmt: skip
     return data
+
+
+LONGEST_FILES = ("test_reproduce.py", "test_faults.py", "test_sim_robot.py", "test_gpu_slice.py",
+                 "test_edit_dataset.py", "test_lerobot_metaworld.py", "test_minari_converter.py")  # fmt: skip
+"""The test files that take longest (minutes each, measured: benchmarks/results/test_suite_time.txt)."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the longest files first. scripts/test.sh hands whole files to parallel workers in collection
+    order, so a long file collected last runs alone at the end while the other workers idle."""
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(
+        key=lambda item: rank.get(item.path.name, len(LONGEST_FILES))
+    )  # stable: each file keeps its order

@@ -13,10 +13,10 @@ BIN = Path(sys.executable).parent
 """The venv's bin folder: lerobot-train, lerobot-eval, lerobot-ximitator-*."""
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
-TRAIN_EACH = Path(__file__).with_name("train_each.py")
-"""Runs lerobot-train's own entry point on several datasets or settings in one process (tests/train_each.py)."""
 ONE_PROCESS = Path(__file__).with_name("one_process.py")
 """Runs a command's entry point several times in one process (tests/one_process.py)."""
+LEROBOT_TRAIN_MODULE = "lerobot.scripts.lerobot_train"
+"""What the lerobot-train command runs (its ``main``), for :func:`run_in_one_process`."""
 CAPPED_EVAL = Path(__file__).with_name("capped_eval.py")
 """lerobot-eval with LeRobot's MetaWorld env capped at fewer steps (tests/capped_eval.py)."""
 CAPTURE = Path(__file__).with_name("hub_capture.py")

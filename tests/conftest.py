@@ -117,7 +117,7 @@ def reach_points(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 LONGEST_FILES = ("test_reproduce.py", "test_faults.py", "test_sim_robot.py", "test_gpu_slice.py",
                  "test_edit_dataset.py", "test_lerobot_metaworld.py", "test_minari_converter.py")  # fmt: skip
-"""The test files that take longest (minutes each, measured: benchmarks/results/test_suite_time.txt)."""
+"""The test files that took longest (1-5 min each) in the runs of benchmarks/results/test_suite_time.txt."""
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -3,8 +3,9 @@
     python tests/one_process.py <module> <args...> [--- <args...>]...
 
 Each group of arguments becomes ``sys.argv`` for one call of ``<module>.main()``, the function the
-command runs (``lerobot-edit-dataset`` is ``lerobot.scripts.lerobot_edit_dataset:main``): the stock
-code path, without paying for torch's and LeRobot's imports once per call. Each call's output starts
+command runs (``lerobot-train`` is ``lerobot.scripts.lerobot_train:main``, ``lerobot-edit-dataset`` is
+``lerobot.scripts.lerobot_edit_dataset:main``): the stock code path, without paying for torch's and
+LeRobot's imports once per call. Each call's output starts
 with a line ``=== call <i>``; a failure stops at once with that call's error.
 """
 

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from commands import TRAIN_EACH, run_in_one_process
+from commands import LEROBOT_TRAIN_MODULE, run_in_one_process
 
 from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_INFO_FEATURE, DATASET_INFO_KEY, POINT_CLOUD
 from lerobot_ximitator.observation.settings import read_dataset_observation_settings
@@ -102,94 +102,37 @@ def edited(tmp_path_factory) -> dict:
     in_place = {name: in_place_copy(src, tmp / name) for name in ("tasks", "stats", "reencoded")}
 
     out = {"source": src}
-    edits = {  # name: (arguments, the edited dataset's root)
-        "delete_episodes": (
-            edit_args(
-                "local/src",
-                src,
-                "delete_episodes",
-                "--operation.episode_indices=[1]",
-                new=("local/del", tmp / "del"),
-            ),
-            tmp / "del",
-        ),  # fmt: skip
-        "split": (
-            edit_args(
-                "local/src",
-                src,
-                "split",
-                '--operation.splits={"train": 0.67, "val": 0.33}',
-                new=("local/split", tmp / "split"),
-            ),
-            tmp / "split" / "train",
-        ),  # fmt: skip
-        "merge": (
-            [
-                "--repo_id=local/merged",
-                "--new_repo_id=local/merged",
-                f"--new_root={tmp / 'merged'}",
-                "--operation.type=merge",
-                "--operation.repo_ids=[local/src,local/del]",
-                f"--operation.roots=[{src},{tmp / 'del'}]",
-            ],
-            tmp / "merged",
-        ),  # fmt: skip
-        "remove_feature": (
-            edit_args(
-                "local/src",
-                src,
-                "remove_feature",
-                "--operation.feature_names=[observation.images.gripperPOV]",
-                new=("local/removed", tmp / "removed"),
-            ),
-            tmp / "removed",
-        ),  # fmt: skip
-        "modify_tasks": (
-            edit_args(
-                "local/src", in_place["tasks"], "modify_tasks", "--operation.new_task=reach the red goal"
-            ),
-            in_place["tasks"],
-        ),  # fmt: skip
-        "convert_image_to_video": (
-            edit_args(
-                "local/png",
-                png,
-                "convert_image_to_video",
-                "--operation.num_workers=1",
-                new=("local/video", tmp / "video"),
-            ),
-            tmp / "video",
-        ),  # fmt: skip
-        "recompute_stats": (
-            edit_args("local/src", in_place["stats"], "recompute_stats", "--operation.overwrite=true"),
-            in_place["stats"],
-        ),  # fmt: skip
-        "reencode_videos": (
-            edit_args("local/src", in_place["reencoded"], "reencode_videos", "--operation.overwrite=true"),
-            in_place["reencoded"],
-        ),  # fmt: skip
-        "info": (edit_args("local/src", src, "info", "--operation.show_features=true"), None),
-        "rgbd": (
-            edit_args(
-                "local/rgbd",
-                rgbd,
-                "delete_episodes",
-                "--operation.episode_indices=[0]",
-                new=("local/rgbd1", tmp / "rgbd1"),
-            ),
-            tmp / "rgbd1",
-        ),  # fmt: skip
-        "add_object_pose": (
-            edit_args(
-                "local/tiny",
-                tmp / "posed",
-                "delete_episodes",
-                "--operation.episode_indices=[2]",
-                new=("local/posed_del", tmp / "posed_del"),
-            ),
-            tmp / "posed_del",
-        ),  # fmt: skip
+    new = {
+        name: (f"local/{name}", tmp / name)
+        for name in ("del", "split", "removed", "video", "rgbd1", "posed_del")
     }
+    # fmt: off
+    edits = {  # name: (arguments, the edited dataset's root)
+        "delete_episodes": (edit_args("local/src", src, "delete_episodes", "--operation.episode_indices=[1]",
+                                      new=new["del"]), tmp / "del"),
+        "split": (edit_args("local/src", src, "split", '--operation.splits={"train": 0.67, "val": 0.33}',
+                            new=new["split"]), tmp / "split" / "train"),
+        "merge": (["--repo_id=local/merged", "--new_repo_id=local/merged", f"--new_root={tmp / 'merged'}",
+                   "--operation.type=merge", "--operation.repo_ids=[local/src,local/del]",
+                   f"--operation.roots=[{src},{tmp / 'del'}]"], tmp / "merged"),
+        "remove_feature": (edit_args("local/src", src, "remove_feature",
+                                     "--operation.feature_names=[observation.images.gripperPOV]",
+                                     new=new["removed"]), tmp / "removed"),
+        "modify_tasks": (edit_args("local/src", in_place["tasks"], "modify_tasks",
+                                   "--operation.new_task=reach the red goal"), in_place["tasks"]),
+        "convert_image_to_video": (edit_args("local/png", png, "convert_image_to_video",
+                                             "--operation.num_workers=1", new=new["video"]), tmp / "video"),
+        "recompute_stats": (edit_args("local/src", in_place["stats"], "recompute_stats",
+                                      "--operation.overwrite=true"), in_place["stats"]),
+        "reencode_videos": (edit_args("local/src", in_place["reencoded"], "reencode_videos",
+                                      "--operation.overwrite=true"), in_place["reencoded"]),
+        "info": (edit_args("local/src", src, "info", "--operation.show_features=true"), None),
+        "rgbd": (edit_args("local/rgbd", rgbd, "delete_episodes", "--operation.episode_indices=[0]",
+                           new=new["rgbd1"]), tmp / "rgbd1"),
+        "add_object_pose": (edit_args("local/tiny", tmp / "posed", "delete_episodes",
+                                      "--operation.episode_indices=[2]", new=new["posed_del"]), tmp / "posed_del"),
+    }
+    # fmt: on
     outputs = run_in_one_process(EDIT_MODULE, [args for args, _ in edits.values()])
     assert len(outputs) == len(edits)  # every edit ran
     out.update({name: root for name, (_, root) in edits.items() if root is not None})
@@ -205,11 +148,12 @@ def edited(tmp_path_factory) -> dict:
 
 @pytest.fixture(scope="module")
 def trained(edited) -> Path:
-    """Two stock lerobot-train steps of x_dp3 on each edited dataset: checkpoints under ``<i>/``."""
+    """Two stock lerobot-train steps of x_dp3 on each edited dataset, all through lerobot-train's own entry
+    point in one process: checkpoints under ``<i>/``."""
     out = edited["tmp"] / "train"
-    specs = [f"local/{name}={edited[name]}" + TRAIN_EXTRA.get(name, "") for name in TRAINED]
-    proc = run([sys.executable, TRAIN_EACH, out, *specs, "--", *TRAIN_ARGS])
-    assert proc.stdout.count("=== training on") == len(TRAINED)
+    calls = [[f"--dataset.repo_id=local/{name}", f"--dataset.root={edited[name]}", f"--output_dir={out / str(i)}",
+              *TRAIN_ARGS, *TRAIN_EXTRA.get(name, [])] for i, name in enumerate(TRAINED)]  # fmt: skip
+    assert len(run_in_one_process(LEROBOT_TRAIN_MODULE, calls)) == len(TRAINED)
     return out
 
 
@@ -220,7 +164,7 @@ def checkpoint(trained: Path, name: str) -> Path:
 OPERATIONS = ["delete_episodes", "split", "merge", "remove_feature", "modify_tasks", "convert_image_to_video",
               "recompute_stats", "reencode_videos"]  # fmt: skip
 TRAINED = [*OPERATIONS, "depth_to_cloud", "add_object_pose"]
-TRAIN_EXTRA = {"convert_image_to_video": "::--dataset.use_imagenet_stats=false"}
+TRAIN_EXTRA = {"convert_image_to_video": ["--dataset.use_imagenet_stats=false"]}
 """LeRobot's convert_image_to_video drops the converted cameras' stats, and lerobot-train's default
 ``use_imagenet_stats=true`` then fails on the missing key, for any dataset (docs/upstream.md); x_dp3
 does not read the images, so it trains without their stats."""

@@ -8,12 +8,11 @@ mode trains and acts.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from commands import TRAIN_EACH, run, tiny_train_args
+from commands import LEROBOT_TRAIN_MODULE, run_in_one_process, tiny_train_args
 from common import (
     env_obs,
     make_policy,
@@ -186,30 +185,17 @@ TRAINED_MODES = sorted(set(MODES) - {"bidirectional"})  # bidirectional: test_tr
 
 @pytest.fixture(scope="module")
 def mode_checkpoints(tmp_path_factory) -> dict[str, Path]:
-    """x_dp3 trained 3 steps in each mode of TRAINED_MODES by lerobot-train's own entry point, the modes one
-    after another in one process (tests/train_each.py): ``{mode: pretrained_model folder}``."""
+    """x_dp3 trained 3 steps in each mode of TRAINED_MODES through lerobot-train's own entry point, the modes
+    one after another in one process (tests/one_process.py): ``{mode: pretrained_model folder}``."""
     tmp = tmp_path_factory.mktemp("modes")
     root = tmp / "ds"
     make_tiny_dataset(root, num_episodes=2, episode_length=20)
-    out = tmp / "train"
-    per_run = ("--dataset.", "--output_dir")  # train_each.py sets these for each run
-    args = [a for a in tiny_train_args(root, out, "x_dp3", steps=3)[1:] if not a.startswith(per_run)]
-    specs = [f"local/tiny={root}::--policy.interaction.mode={mode}" for mode in TRAINED_MODES]
-    run(
-        [
-            sys.executable,
-            str(TRAIN_EACH),
-            str(out),
-            *specs,
-            "--",
-            *args,
-            "--policy.interaction.n_cond_steps=4",
-        ]
-    )
-    return {
-        mode: out / str(i) / "checkpoints" / "last" / "pretrained_model"
-        for i, mode in enumerate(TRAINED_MODES)
-    }
+    outs = {mode: tmp / mode for mode in TRAINED_MODES}
+    calls = [tiny_train_args(root, out, "x_dp3", steps=3)[1:]
+             + [f"--policy.interaction.mode={mode}", "--policy.interaction.n_cond_steps=4"]
+             for mode, out in outs.items()]  # fmt: skip
+    assert len(run_in_one_process(LEROBOT_TRAIN_MODULE, calls)) == len(TRAINED_MODES)
+    return {mode: out / "checkpoints" / "last" / "pretrained_model" for mode, out in outs.items()}
 
 
 @pytest.mark.slow

@@ -2,11 +2,14 @@
 # x_dp3 trained on labelled poses against x_dp3 trained on the simulator's poses: the same demos, clouds,
 # seeds and budget; only the observation.object_pose column differs.
 #   1. record RGB-D demos with a sticker on the object (lerobot-ximitator-record --obs.depth=true
-#      --sticker.enabled=true, H x W) and label them (lerobot-ximitator-label-poses, METHOD),
+#      --sticker.enabled=true, H x W) and label them (lerobot-ximitator-label-poses, METHOD,
+#      --drop_refused=true: an episode whose track is lost for longer than MAX_GAP frames is left out),
 #   2. record the same demos (same seed: the same expert trajectories) as the training recording, with the
 #      env's default point clouds, and check that its true poses are the RGB-D recording's, frame by frame,
-#   3. the labelled copy: the training recording with its true poses removed (LeRobot's remove_feature) and
-#      the labels added (add_object_pose), as a user adds labels to a recording that has none,
+#   3. both arms get the episodes the labeller kept: the training recording without the dropped ones
+#      (LeRobot's delete_episodes) is the true-pose arm; the labelled arm is that copy with its true poses
+#      removed (LeRobot's remove_feature) and the labels added (add_object_pose), as a user adds labels to a
+#      recording that has none,
 #   4. train x_dp3 on each (stock lerobot-train, the same seed) and evaluate each (stock lerobot-eval, the
 #      same env seeds).
 # Each stage is skipped when its output exists, so a stopped run resumes (rm -rf $OUT to start over).
@@ -34,7 +37,7 @@ fi
 if [ ! -f "$OUT/labels_report/report.json" ] || [ ! -f "$OUT/labelled_rgbd/meta/info.json" ]; then
   echo "== label ($METHOD)"
   $BIN/lerobot-ximitator-label-poses --repo_id=local/rgbd --root="$OUT/rgbd" --method="$METHOD" --max_gap="$MAX_GAP" \
-    --replace_existing=true --output.repo_id=local/labelled_rgbd --output.root="$OUT/labelled_rgbd" --overwrite=true \
+    --replace_existing=true --drop_refused=true --output.repo_id=local/labelled_rgbd --output.root="$OUT/labelled_rgbd" --overwrite=true \
     --report_dir="$OUT/labels_report" --progress=false
 fi
 if [ ! -f "$OUT/true/meta/info.json" ]; then
@@ -45,11 +48,11 @@ fi
 if [ ! -f "$OUT/labelled/meta/info.json" ]; then
   echo "== the labelled copy of the training recording"
   $BIN/python - "$OUT" <<'PY'
-import shutil, sys
+import json, shutil, sys
 from pathlib import Path
 
 import numpy as np
-from lerobot.datasets.dataset_tools import remove_feature
+from lerobot.datasets.dataset_tools import delete_episodes, remove_feature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_ximitator.data.object_pose import add_object_pose
@@ -67,16 +70,25 @@ if true.shape != true_rgbd.shape or not np.allclose(true, true_rgbd, atol=1e-6):
              f" max difference {np.abs(true - true_rgbd).max() if true.shape == true_rgbd.shape else 'n/a'}): "
              "the two recordings are not the same demos")
 print(f"same demos: {len(true)} frames, true poses equal to {np.abs(true - true_rgbd).max():.1e}")
+dropped = json.loads((out / "labels_report" / "report.json").read_text())["dropped_episodes"]
+shutil.rmtree(out / "true_kept", ignore_errors=True)
+kept = delete_episodes(train, dropped, output_dir=out / "true_kept", repo_id="local/true_kept") if dropped else None
+if kept is None:
+    shutil.copytree(out / "true", out / "true_kept")
+    kept = LeRobotDataset("local/true_kept", root=out / "true_kept")
+print(f"both arms: {kept.meta.total_episodes} episodes, {kept.meta.total_frames} frames (dropped: {dropped})")
+if kept.meta.total_frames != len(labels):
+    sys.exit(f"{kept.meta.total_frames} frames kept but {len(labels)} labels")
 stripped = out / "labelled.stripped"
 shutil.rmtree(stripped, ignore_errors=True)
 try:
-    source = remove_feature(train, OBJECT_POSE, output_dir=stripped, repo_id="local/labelled")
+    source = remove_feature(kept, OBJECT_POSE, output_dir=stripped, repo_id="local/labelled")
     add_object_pose(source, labels, output_dir=out / "labelled", repo_id="local/labelled")
 finally:
     shutil.rmtree(stripped, ignore_errors=True)
 PY
 fi
-for kind in true labelled; do
+for kind in true_kept labelled; do
   if [ ! -f "$OUT/train_$kind/checkpoints/last/pretrained_model/config.json" ]; then
     echo "== train x_dp3 on the $kind poses ($STEPS steps, batch $BATCH)"
     rm -rf "$OUT/train_$kind"
@@ -99,10 +111,11 @@ from pathlib import Path
 out = Path(sys.argv[1])
 report = json.loads((out / "labels_report" / "report.json").read_text())
 res = {}
-for kind in ("true", "labelled"):
+for kind, arm in (("true_kept", "true"), ("labelled", "labelled")):
     info = json.loads((out / f"eval_{kind}" / "eval_info.json").read_text())
-    res[f"success_{kind}_poses"] = info["overall"]["pc_success"]
-    res[f"successes_{kind}_poses"] = [int(s) for s in info["per_task"][0]["metrics"]["successes"]]
+    res[f"success_{arm}_poses"] = info["overall"]["pc_success"]
+    res[f"successes_{arm}_poses"] = [int(s) for s in info["per_task"][0]["metrics"]["successes"]]
+res["dropped_episodes"] = report.get("dropped_episodes")
 res["label_errors_all_frames"] = report.get("errors_vs_existing")
 res["label_errors_measured_frames"] = report.get("errors_vs_existing_measured")
 (out / "results.json").write_text(json.dumps(res, indent=1))

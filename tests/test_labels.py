@@ -242,3 +242,32 @@ def test_mesh_units_are_checked(tmp_path) -> None:
         load_object_model(path)
     model = load_object_model(path, unit_m=0.001)
     np.testing.assert_allclose(model.points.max(0) - model.points.min(0), BOX, atol=1e-3)
+
+
+def test_dropping_refused_episodes_keeps_the_others_rows_in_order(tmp_path) -> None:
+    """--drop_refused: the copy lacks the refused episodes, and each kept frame keeps its own label."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tiny_dataset import make_tiny_dataset
+
+    from lerobot_ximitator.labels.label import drop_episodes
+
+    make_tiny_dataset(tmp_path / "ds", num_episodes=3, episode_length=6)
+    ds = LeRobotDataset("local/tiny", root=tmp_path / "ds")
+    labels = np.arange(ds.meta.total_frames, dtype=np.float32)[:, None].repeat(9, 1)  # row i holds i
+    kept, kept_labels = drop_episodes(ds, labels, [1], tmp_path / "kept", "local/kept")
+    assert kept.meta.total_episodes == 2 and kept.meta.total_frames == 12
+    assert kept_labels[:, 0].tolist() == [*range(0, 6), *range(12, 18)]  # episodes 0 and 2, not 1
+    state = np.stack(ds.hf_dataset.with_format("numpy")["observation.state"])
+    kept_state = np.stack(kept.hf_dataset.with_format("numpy")["observation.state"])
+    np.testing.assert_array_equal(kept_state, state[kept_labels[:, 0].astype(int)])
+
+
+def test_the_sidecar_forgets_the_dropped_episodes() -> None:
+    from lerobot_ximitator.labels.label import without_episodes
+
+    sidecar = {"fps": 25, "kept": {"push": 3}, "episodes": [
+        {"episode_index": i, "task": "push", "seed": 10 + i} for i in range(3)]}  # fmt: skip
+    out = without_episodes(sidecar, [1])
+    assert out["episodes"] == [{"episode_index": 0, "task": "push", "seed": 10},
+                               {"episode_index": 1, "task": "push", "seed": 12}]  # fmt: skip
+    assert out["kept"] == {"push": 2} and out["fps"] == 25 and len(sidecar["episodes"]) == 3

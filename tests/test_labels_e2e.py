@@ -113,6 +113,19 @@ def test_bad_input_is_refused_and_writes_nothing(fetch_rgbd: Path, tmp_path: Pat
     assert not out.exists()
     report = json.loads((Path(f"{out}.report") / "report.json").read_text())
     assert {f["reason"] for f in report["episodes"][0]["objects"][0]["flagged"]} == {"marker not seen"}
+    # --drop_refused with every episode refused: still nothing written (in this process: no new start-up)
+    from lerobot_ximitator.data.writer import RecordDatasetConfig
+    from lerobot_ximitator.labels.label import LabelPosesConfig, label_poses
+    from lerobot_ximitator.labels.trajectory import LabelGapError
+
+    cfg = LabelPosesConfig(repo_id="local/fetch_rgbd", root=str(fetch_rgbd), method="marker", replace_existing=True,
+                           markers=str(tmp_path / "markers.json"), drop_refused=True, progress=False,
+                           output=RecordDatasetConfig(repo_id="local/labelled", root=str(out)),
+                           report_dir=str(tmp_path / "drop.report"))  # fmt: skip
+    with pytest.raises(LabelGapError, match="every episode .* leaves nothing to write"):
+        label_poses(cfg)
+    assert not out.exists()
+    assert json.loads((tmp_path / "drop.report" / "report.json").read_text())["refused_episodes"] == [0]
     # a start 10 cm off (and no marker to rescue it): every frame flagged, refused with the frames
     truth = pose9d_to_matrix_np(poses(fetch_rgbd)[0])[0]
     truth[:3, 3] += [0.1, 0.0, 0.0]

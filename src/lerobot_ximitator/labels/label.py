@@ -9,7 +9,9 @@ Two estimators, chosen with ``--method``:
   wherever the track is lost (``--markers`` present). The poses are those of the mesh's frame.
 
 Frames without a pose are filled when the gap is at most ``--max_gap`` frames (:mod:`.trajectory`:
-interpolated on SE(3), or held at an episode's ends) and refused, with the frames listed, when longer.
+interpolated on SE(3), or held at an episode's ends) and refused, with the frames listed, when longer;
+with ``--drop_refused=true`` the refused episodes are left out of the copy instead (LeRobot's
+``delete_episodes``; the report and the copy's ``meta/x_imitator.json`` list them).
 The labels go into a copy of the dataset through :func:`~lerobot_ximitator.data.object_pose.add_object_pose`
 (validated, and installed only once whole). Each run writes a report (``--report_dir``): per episode and
 object, every frame's source (measured, interpolated, held) and quality, the flagged frames with the
@@ -20,6 +22,7 @@ against them.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -82,6 +85,8 @@ class LabelPosesConfig:
         max_marker_offset_m, max_marker_offset_deg: ``track`` with markers: a frame whose tracked pose and
             marker pose differ by more is flagged (one of the two is wrong).
         max_gap: longest run of frames without a pose that is filled (longer: refused).
+        drop_refused: leave the refused episodes out of the copy (listed in the report and the copy's
+            metadata) instead of writing nothing; the other episodes keep their order, renumbered.
         smooth_window: odd number of frames of the SE(3) smoothing (1: none).
         pixel_stride: every k-th depth pixel row and column becomes a scene point (``track``).
         depth_min, depth_max: valid depth (m).
@@ -108,6 +113,7 @@ class LabelPosesConfig:
     max_marker_offset_m: float = 0.01
     max_marker_offset_deg: float = 5.0
     max_gap: int = 5
+    drop_refused: bool = False
     smooth_window: int = 1
     pixel_stride: int = 1
     depth_min: float = 0.1
@@ -359,9 +365,15 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
         "markers": str(labeller.markers_path) if labeller.markers_path else None,
         "episodes": [{"episode": e.episode, "error": e.error, "objects": e.objects} for e in episodes],
     }  # fmt: skip
+    refused = [e.episode for e in episodes if e.error]
     if OBJECT_POSE in ds.meta.features:
         truth = np.stack(ds.hf_dataset.with_format("numpy")[OBJECT_POSE]).astype(np.float64)
-        report["errors_vs_existing"] = error_summary(labels, truth)
+        filled = np.ones(len(labels), bool)  # a refused episode's unfilled frames hold no label to score
+        for e in refused:
+            frames = labeller.episode_range(e)
+            filled[frames.start : frames.stop] = False
+        if filled.any():
+            report["errors_vs_existing"] = error_summary(labels[filled], truth[filled])
         measured = np.concatenate(
             [np.array([f["ok"] for f in obj["quality"]]) for e in episodes for obj in e.objects]
         )
@@ -373,12 +385,56 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
             # what a lost track that went unflagged would show: a measured frame off by over 1 cm / 5 deg
             bad = measured & ((per_frame[:, 0] > 10.0) | (per_frame[:, 1] > 5.0))
             report["errors_vs_existing_measured"]["over_1cm_or_5deg"] = int(bad.sum())
+    report["refused_episodes"] = refused
+    report["dropped_episodes"] = refused if cfg.drop_refused else []
     write_json_atomic(report_dir / "report.json", report)
     failed = [e.error for e in episodes if e.error]
-    if failed:
+    if failed and cfg.drop_refused and len(failed) == len(episodes):
+        raise LabelGapError(f"every episode ({len(episodes)}) has gaps too long to fill, so --drop_refused=true "
+                            f"leaves nothing to write (report: {report_dir / 'report.json'}): " + " | ".join(failed))  # fmt: skip
+    if failed and not cfg.drop_refused:
         raise LabelGapError(f"{len(failed)} of {len(episodes)} episodes have gaps too long to fill (report: "
-                            f"{report_dir / 'report.json'}): " + " | ".join(failed))  # fmt: skip
+                            f"{report_dir / 'report.json'}): " + " | ".join(failed) + " (or pass "
+                            "--drop_refused=true to leave these episodes out)")  # fmt: skip
     return labels, episodes, ds
+
+
+def without_episodes(sidecar: dict[str, Any], dropped: list[int]) -> dict[str, Any]:
+    """The dataset sidecar (``meta/ximitator.json``) once ``dropped`` episodes are gone: a recorder's
+    per-episode list (seed, task) kept for the others, renumbered as LeRobot renumbers them, and the
+    per-task counts recounted."""
+    per_episode = sidecar.get("episodes")
+    if not isinstance(per_episode, list):
+        return dict(sidecar)
+    kept = [dict(e) for e in per_episode if int(e.get("episode_index", -1)) not in set(dropped)]
+    for new_index, entry in enumerate(kept):
+        entry["episode_index"] = new_index
+    out = {**sidecar, "episodes": kept}
+    if isinstance(sidecar.get("kept"), dict) and all("task" in e for e in kept):
+        out["kept"] = {task: sum(e["task"] == task for e in kept) for task in sidecar["kept"]}
+    return out
+
+
+def drop_episodes(
+    ds: Any, labels: np.ndarray, episodes: list[int], output_dir: Path, repo_id: str
+) -> tuple[Any, np.ndarray]:
+    """``ds`` without ``episodes`` (LeRobot's ``delete_episodes``, written to ``output_dir``) and the
+    rows of the (N, D) ``labels`` of the episodes kept, in the copy's frame order.
+
+    Video files that mix kept and dropped episodes are re-encoded by LeRobot with the dataset's own
+    encoder settings.
+    """
+    from lerobot.datasets.dataset_tools import delete_episodes
+
+    eps = ds.meta.episodes
+    keep = np.ones(len(labels), bool)
+    for e in episodes:
+        keep[int(eps["dataset_from_index"][e]) : int(eps["dataset_to_index"][e])] = False
+    kept = delete_episodes(ds, episodes, output_dir=output_dir, repo_id=repo_id)
+    if kept.meta.total_frames != int(keep.sum()):
+        raise RuntimeError(f"the copy without episodes {episodes} has {kept.meta.total_frames} frames, "
+                           f"expected {int(keep.sum())}")  # fmt: skip
+    return kept, labels[keep]
 
 
 def _animate(labeller: PoseLabeller, result: EpisodeLabels, path: Path) -> None:
@@ -415,28 +471,30 @@ def label_poses(cfg: LabelPosesConfig) -> LabelSummary:
     labels, episodes, ds = label_dataset(cfg, report_dir)
     report = json.loads((report_dir / "report.json").read_text())
     sidecar = dataset_info(ds.meta.features, Path(ds.root))
+    dropped = report["dropped_episodes"]
     with staged_dataset(root, cfg.overwrite) as tmp:
-        source = ds
-        if (
-            OBJECT_POSE in ds.meta.features
-        ):  # --replace_existing: LeRobot cannot drop and add a key in one pass
-            stripped = tmp.with_name(tmp.name + ".stripped")
-            try:
-                source = remove_feature(ds, OBJECT_POSE, output_dir=stripped, repo_id=cfg.output.repo_id)
-                add_object_pose(source, labels, output_dir=tmp, repo_id=cfg.output.repo_id)
-            finally:
-                import shutil
-
-                shutil.rmtree(stripped, ignore_errors=True)
-        else:
+        kept, stripped = tmp.with_name(tmp.name + ".kept"), tmp.with_name(tmp.name + ".stripped")
+        try:
+            source = ds
+            if dropped:
+                source, labels = drop_episodes(ds, labels, dropped, kept, cfg.output.repo_id)
+            if (
+                OBJECT_POSE in ds.meta.features
+            ):  # --replace_existing: LeRobot cannot drop and add a key in one pass
+                source = remove_feature(source, OBJECT_POSE, output_dir=stripped, repo_id=cfg.output.repo_id)
             add_object_pose(source, labels, output_dir=tmp, repo_id=cfg.output.repo_id)
+        finally:
+            shutil.rmtree(kept, ignore_errors=True)
+            shutil.rmtree(stripped, ignore_errors=True)
+        if dropped:
+            sidecar = without_episodes(sidecar, dropped)
         sidecar = {**sidecar, "labels": {"method": cfg.method, "source": {"repo_id": cfg.repo_id, "root": str(ds.root)},
-                                         "report": str(report_dir)}}  # fmt: skip
+                                         "report": str(report_dir), "dropped_episodes": dropped}}  # fmt: skip
         extra: dict[str, Any] = {}
         for rel in (CALIBRATION_FILE, MARKERS_FILE):
             src = Path(ds.root) / rel
             if src.is_file():
                 extra[rel] = json.loads(src.read_text())
         write_dataset_metadata(tmp, sidecar, extra)
-    return LabelSummary(root, report_dir, len(episodes), int(ds.meta.total_frames), time.perf_counter() - t0,
-                        report.get("errors_vs_existing"))  # fmt: skip
+    return LabelSummary(root, report_dir, len(episodes) - len(dropped), len(labels), time.perf_counter() - t0,
+                        report.get("errors_vs_existing"), dropped)  # fmt: skip

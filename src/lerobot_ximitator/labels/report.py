@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +31,13 @@ class LabelSummary:
     frames: int
     wall_s: float
     errors_vs_existing: dict[str, float] | None = None
+    dropped_episodes: list[int] = field(default_factory=list)
 
     def format(self) -> str:
         lines = [f"Labelled {self.episodes} episodes, {self.frames} frames in {self.wall_s:.1f} s -> {self.root}",
                  f"  report: {self.report_dir}"]  # fmt: skip
+        if self.dropped_episodes:
+            lines.append(f"  left out (gaps too long, --drop_refused): episodes {self.dropped_episodes}")
         if self.errors_vs_existing:
             e = self.errors_vs_existing
             lines.append(f"  against the poses replaced: median {e['median_mm']:.1f} mm / {e['median_deg']:.2f} deg, "

@@ -4,10 +4,14 @@ imports another)."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
+
+from zygote import console_scripts
 
 BIN = Path(sys.executable).parent
 """The venv's bin folder: lerobot-train, lerobot-eval, lerobot-ximitator-*."""
@@ -23,9 +27,90 @@ CAPTURE = Path(__file__).with_name("hub_capture.py")
 """Runs a module with its Hugging Face Hub calls captured into a folder (tests/hub_capture.py)."""
 
 
-def run(args: list[str], timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
+ZYGOTE = Path(__file__).with_name("zygote.py")
+"""The fork server that runs the ``lerobot*`` commands without re-importing torch and LeRobot each time."""
+
+
+def command_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment every test command runs in: this one, offline, MuJoCo on EGL, plus ``extra``."""
+    return {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", **(extra or {})}
+
+
+class _ForkServer:
+    """This test process's tests/zygote.py, started on first use (one per pytest worker)."""
+
+    def __init__(self) -> None:
+        self.env = command_env()
+        self.proc = subprocess.Popen([sys.executable, str(ZYGOTE)], env=self.env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, bufsize=1)  # fmt: skip
+        ready = self.proc.stdout.readline()
+        if '"ready"' not in ready:
+            raise RuntimeError(f"tests/zygote.py did not start: {ready!r}")
+        self.scripts = set(console_scripts())
+
+    def serves(self, args: list[str], env: dict[str, str]) -> bool:
+        exe = Path(str(args[0]))
+        return (
+            self.proc.poll() is None
+            and exe.parent == BIN
+            and exe.name in self.scripts
+            # modules read some variables once, when imported: only the server's own environment
+            and {k: v for k, v in env.items() if k not in RUNTIME_ENV}
+            == {k: v for k, v in self.env.items() if k not in RUNTIME_ENV}
+        )
+
+    def run(
+        self, args: list[str], env: dict[str, str], timeout: float, cwd: str | None
+    ) -> subprocess.CompletedProcess:
+        with tempfile.TemporaryDirectory(prefix="zygote") as tmp:
+            out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
+            request = {"argv": [str(a) for a in args], "env": env, "cwd": cwd or os.getcwd(), "stdout": str(out),
+                       "stderr": str(err), "timeout": timeout}  # fmt: skip
+            self.proc.stdin.write(json.dumps(request) + "\n")
+            self.proc.stdin.flush()
+            reply = json.loads(self.proc.stdout.readline())
+            if "error" in reply:
+                raise RuntimeError(reply["error"])
+            stdout, stderr = out.read_text(errors="replace"), err.read_text(errors="replace")
+        if reply.get("timed_out"):
+            raise subprocess.TimeoutExpired(args, timeout, stdout, stderr)
+        return subprocess.CompletedProcess(args, reply["returncode"], stdout, stderr)
+
+
+_server: _ForkServer | None = None
+
+
+RUNTIME_ENV = frozenset({"MINARI_DATASETS_PATH", "WANDB_MODE", "WANDB_SILENT"})
+"""Variables read when a command runs, not when a module is imported: a command whose environment
+differs from the fork server's only in these still runs under it."""
+
+
+def run_command(
+    args: list,
+    timeout: float = 600,
+    env: dict[str, str] | None = None,
+    cwd: str | None = None,
+    capture_output: bool = True,
+    text: bool = True,
+) -> subprocess.CompletedProcess:
+    """``subprocess.run(args, capture_output=True, text=True)`` for a test's command line: a ``lerobot*``
+    command of this venv in the standard environment runs as a child of the fork server (the same entry
+    point in its own process, without the imports' start-up); anything else as a plain subprocess.
+    ``TEST_FORK_SERVER=0`` turns the server off."""
+    global _server
+    assert capture_output and text, "test commands are always captured as text"
+    args = [str(a) for a in args]
+    env = command_env() if env is None else env
+    if os.environ.get("TEST_FORK_SERVER", "1") != "0":
+        if _server is None:
+            _server = _ForkServer()
+        if _server.serves(args, env):
+            return _server.run(args, env, timeout, cwd)
+    return subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout, cwd=cwd)
+
+
+def run(args: list, timeout: int = 600, ok: bool = True) -> subprocess.CompletedProcess:
+    proc = run_command(args, timeout=timeout)
     if ok:
         assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
     return proc

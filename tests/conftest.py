@@ -88,11 +88,12 @@ REACH_CAMERA_OBS = ["--obs.num_points=64", "--obs.image_height=64", "--obs.image
 def reach_cameras(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """3 reach-v3 demos (``local/reach``) with both a point cloud and two video cameras: data every
     policy type trains on (the configs and multi-process tests)."""
-    import subprocess
     import sys
 
+    from commands import run_command
+
     data = Path(tmp_path_factory.mktemp("reach_cameras")) / "reach"
-    proc = subprocess.run(
+    proc = run_command(
         [str(Path(sys.executable).parent / "lerobot-ximitator-record"), "--task=reach-v3", "--num_episodes=3",
          "--seed=0", "--dataset.repo_id=local/reach", f"--dataset.root={data}", "--dataset.image_mode=video",
          "--progress=false", *REACH_CAMERA_OBS],

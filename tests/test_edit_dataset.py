@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from commands import LEROBOT_TRAIN_MODULE, run_in_one_process
+from commands import LEROBOT_TRAIN_MODULE, run_command, run_in_one_process
 
 from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_INFO_FEATURE, DATASET_INFO_KEY, POINT_CLOUD
 from lerobot_ximitator.observation.settings import read_dataset_observation_settings
@@ -34,7 +34,7 @@ TRAIN_ARGS = ["--policy.type=x_dp3", "--steps=2", "--batch_size=4", "--save_freq
 
 
 def run(args: list[str], ok: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=900)
+    proc = run_command([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=900)
     if ok:
         assert proc.returncode == 0, (
             f"{args[0]} {args[1:4]} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"

@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from commands import run_command
 from common import make_policy, train_batch
 from safetensors.torch import load_file
 
@@ -108,7 +108,7 @@ LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
 
 def _run(args: list[str]) -> None:
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run([str(LEROBOT_TRAIN), *args], env=env, capture_output=True, text=True, timeout=600)
+    proc = run_command([str(LEROBOT_TRAIN), *args], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
 

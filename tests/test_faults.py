@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from commands import run_command
 from safetensors.torch import load_file, save_file
 
 LEROBOT_TRAIN = Path(sys.executable).with_name("lerobot-train")
@@ -28,7 +29,7 @@ EXTRA = ["--policy.interaction.n_cond_steps=4", "--save_freq=2", "--seed=7", "--
 
 
 def _run(args: list[str]) -> None:
-    proc = subprocess.run([str(LEROBOT_TRAIN), *args], env=ENV, capture_output=True, text=True, timeout=600)
+    proc = run_command([str(LEROBOT_TRAIN), *args], env=ENV, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
 

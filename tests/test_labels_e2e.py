@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import run_command
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_ximitator.features import OBJECT_POSE
@@ -26,7 +27,7 @@ ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
 
 
 def run(args: list, ok: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=900)
+    proc = run_command([str(a) for a in args], env=ENV, capture_output=True, text=True, timeout=900)
     if ok:
         assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from commands import run_command
 
 from lerobot_ximitator.data.minari_converter import ConvertConfig, convert, replay_episode
 from lerobot_ximitator.data.recorder import RecordDatasetConfig
@@ -209,12 +209,12 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     convert_args = [str(BIN / "lerobot-ximitator-convert-minari"), "--dataset_id=test/door/states-v0",
                     "--success_only=false", "--dataset.repo_id=local/tiny", f"--dataset.root={data}",
                     "--dataset.image_mode=none", "--obs.num_points=64", "--progress=false"]  # fmt: skip
-    proc = subprocess.run(convert_args, env=env, capture_output=True, text=True, timeout=600)
+    proc = run_command(convert_args, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "kept 3 episodes" in proc.stdout
     # drop a demo with LeRobot's own tool (our datasets are standard ones), and train on what is left
     edited = tmp_path / "door_edited"
-    proc = subprocess.run([str(BIN / "lerobot-edit-dataset"), "--repo_id=local/tiny", f"--root={data}",
+    proc = run_command([str(BIN / "lerobot-edit-dataset"), "--repo_id=local/tiny", f"--root={data}",
                            "--new_repo_id=local/tiny", f"--new_root={edited}", "--operation.type=delete_episodes",
                            "--operation.episode_indices=[2]"], env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -225,7 +225,7 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
         "--policy.horizon=8",
         "--policy.n_action_steps=4",
     ]
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=900)
+    proc = run_command(args, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     ckpt = train / "checkpoints" / "last" / "pretrained_model"
     saved = json.loads((ckpt / "config.json").read_text())["observation_settings"]
@@ -233,7 +233,7 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
         saved["num_points"] == 64 and saved["state"] == "adroit_hand"
     )  # carried through the edit: checked below
     out = tmp_path / "eval"
-    proc = subprocess.run(
+    proc = run_command(
         [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=x_adroit",
          "--env.task=door", "--env.episode_length=12", "--env.obs.num_points=64", "--eval.n_episodes=2",
          "--eval.batch_size=2", "--seed=5", f"--output_dir={out}"],
@@ -244,7 +244,7 @@ def test_converted_dataset_trains_x_dp3_and_evaluates_in_x_adroit(minari_home, t
     assert info["overall"]["n_episodes"] == 2 and len(info["per_task"][0]["metrics"]["successes"]) == 2
     # the pose diagnostics read the true latch pose from x_adroit's info
     pose = tmp_path / "pose"
-    proc = subprocess.run(
+    proc = run_command(
         [str(BIN / "lerobot-ximitator-pose-eval"), f"--policy.path={ckpt}", "--policy.device=cpu",
          "--env.type=x_adroit", "--env.task=door", "--env.episode_length=12", "--env.obs.num_points=64",
          "--eval.n_episodes=2", "--eval.batch_size=2", f"--output_dir={pose}"],

@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from commands import BIN
+from commands import BIN, run_command
 
 from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, Runner, VariantSpec, parse_config
 from lerobot_ximitator.cli.reproduce_report import markdown_table
@@ -84,7 +84,7 @@ def test_unknown_env_or_task_is_a_clear_error():
 def _reproduce(out: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
     args = [str(BIN / "lerobot-ximitator-reproduce"), "--protocol=smoke", f"--output_dir={out}"]
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=900)
+    proc = run_command(args, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc
 

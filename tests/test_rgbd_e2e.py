@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import run_command
 
 from lerobot_ximitator.features import CALIBRATION_FILE, DATASET_SIDECAR, POINT_CLOUD
 
@@ -21,7 +22,7 @@ OBS = ["--obs.depth=true", "--obs.image_height=64", "--obs.image_width=64", "--o
 
 
 def run(args: list[str], ok: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(args, env=ENV, capture_output=True, text=True, timeout=900)
+    proc = run_command(args, env=ENV, capture_output=True, text=True, timeout=900)
     if ok:
         assert proc.returncode == 0, f"{args[0]} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import run_command
 
 from lerobot_ximitator.envs.sim_robot.config_x_metaworld_expert import XMetaWorldExpertConfig
 from lerobot_ximitator.envs.sim_robot.config_x_metaworld_robot import (
@@ -144,7 +145,7 @@ def test_the_expert_needs_its_robot(tmp_path):
 
 
 def run(args, ok=True, timeout=900):
-    proc = subprocess.run(args, env=ENV, capture_output=True, text=True, timeout=timeout)
+    proc = run_command(args, env=ENV, capture_output=True, text=True, timeout=timeout)
     if ok:
         assert proc.returncode == 0, f"{Path(args[0]).name}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     return proc

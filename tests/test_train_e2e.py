@@ -1,11 +1,10 @@
 """End to end through the stock command line: lerobot-train --policy.type=x_dp3 on a tiny dataset."""
 
 import os
-import subprocess
 
 import pytest
 import torch
-from commands import tiny_train_args
+from commands import run_command, tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
 from lerobot_ximitator.policies.x_dp3.modeling_x_dp3 import XDP3Policy
@@ -17,7 +16,7 @@ def test_lerobot_train_x_dp3_then_select_action(tmp_path):
     make_tiny_dataset(root, num_episodes=2, episode_length=20)
     out = tmp_path / "train"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run(
+    proc = run_command(
         tiny_train_args(root, out, "x_dp3") + ["--policy.interaction.n_cond_steps=4"],
         env=env, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
@@ -54,7 +53,7 @@ def test_fine_tuning_with_policy_path_uses_the_new_datasets_adapted_stats(tmp_pa
     make_tiny_dataset(second, num_episodes=2, episode_length=20, seed=5)
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     extra = ["--policy.interaction.n_cond_steps=4"]
-    proc = subprocess.run(tiny_train_args(first, tmp_path / "a", "x_dp3", steps=3) + extra, env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    proc = run_command(tiny_train_args(first, tmp_path / "a", "x_dp3", steps=3) + extra, env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-4000:]
     ckpt_a = tmp_path / "a" / "checkpoints" / "last" / "pretrained_model"
     args = tiny_train_args(second, tmp_path / "b", "x_dp3", steps=3)
@@ -62,7 +61,7 @@ def test_fine_tuning_with_policy_path_uses_the_new_datasets_adapted_stats(tmp_pa
     args = [
         a for a in args if not a.startswith("--policy.action_head")
     ]  # the architecture comes from the checkpoint
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=600)
+    proc = run_command(args, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
     ckpt_b = tmp_path / "b" / "checkpoints" / "last" / "pretrained_model"

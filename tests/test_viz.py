@@ -3,13 +3,13 @@ the clear errors) and what LeRobot's own lerobot-dataset-viz shows of our datase
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import run_command
 
 from lerobot_ximitator.cli.viz import EpisodeVizConfig, animate_episode, load_episode
 
@@ -79,7 +79,7 @@ def test_a_dataset_without_point_clouds_is_a_clear_error(tmp_path):
 def test_lerobot_dataset_viz_opens_our_dataset_without_the_cloud_or_the_poses(recorded_dataset, tmp_path):
     """LeRobot's viewer logs the cameras, action and state; it has no view for the point cloud or poses."""
     cfg, summary = recorded_dataset
-    proc = subprocess.run([str(BIN / "lerobot-dataset-viz"), "--repo-id", cfg.dataset.repo_id, "--root", str(summary.root),
+    proc = run_command([str(BIN / "lerobot-dataset-viz"), "--repo-id", cfg.dataset.repo_id, "--root", str(summary.root),
                            "--episode-index", "0", "--mode", "local", "--save", "1", "--output-dir", str(tmp_path),
                            "--num-workers", "0"], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]

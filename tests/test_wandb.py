@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 
 import pytest
-from commands import tiny_train_args
+from commands import run_command, tiny_train_args
 from tiny_dataset import make_tiny_dataset
 
 
@@ -39,7 +38,7 @@ def test_wandb_shows_the_action_and_pose_losses_separately(tmp_path):
         if a != "--wandb.enable=false"
     ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    proc = subprocess.run([*args, "--wandb.enable=true", "--wandb.mode=offline", "--wandb.project=ximitator-test",
+    proc = run_command([*args, "--wandb.enable=true", "--wandb.mode=offline", "--wandb.project=ximitator-test",
                            "--policy.interaction.pose_loss_weight=0.5"], env=env, capture_output=True, text=True,
                           timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-4000:]

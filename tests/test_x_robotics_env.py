@@ -12,6 +12,7 @@ import draccus
 import mujoco
 import numpy as np
 import pytest
+from commands import run_command
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_ximitator.envs.point_cloud_env import OBSERVATION_KEYS
@@ -229,7 +230,6 @@ def test_recording_replays_bit_exactly(tmp_path, family, task, fps, robot, targe
 
 
 def test_recorder_cli_env_choice(tmp_path):
-    import subprocess
     import sys
     from pathlib import Path
 
@@ -240,8 +240,8 @@ def test_recorder_cli_env_choice(tmp_path):
         "--task=hammer",
         f"--dataset.root={tmp_path / 'x'}",
     ]
-    proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    proc = run_command(args, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1 and "convert-minari" in proc.stderr and not (tmp_path / "x").exists()
     args = [str(bin_dir / "lerobot-ximitator-record"), "--env=fetch", "--obs.preset=default"]
-    proc = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    proc = run_command(args, capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0 and "--obs.preset=fetch" in proc.stderr

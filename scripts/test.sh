@@ -5,11 +5,16 @@
 # starting lerobot-train / lerobot-eval processes, which use one core each, and two torch pools on
 # two cores run several times slower than their sum.
 # --dist loadfile keeps each test file on one worker, so that a file's recordings and checkpoints
-# (module-scoped fixtures) are made once, not once per worker.
+# (module-scoped fixtures) are made once, not once per worker. Each worker runs the tests' lerobot*
+# commands through a fork server (tests/zygote.py) that has imported torch and LeRobot once;
+# TEST_FORK_SERVER=0 starts each as a fresh process instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 cores=$(nproc)
 workers=${TEST_WORKERS:-$((cores < 4 ? cores : 4))}
-exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile --durations=25 tests "$@"
+# the whole suite unless the arguments name test files or folders (bash scripts/test.sh tests/test_pose.py)
+targets=(tests)
+for arg in "$@"; do [[ "$arg" != -* && -e "${arg%%::*}" ]] && targets=(); done
+exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile --durations=25 "${targets[@]}" "$@"

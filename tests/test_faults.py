@@ -1,5 +1,5 @@
 """Hard faults: ``lerobot-train`` killed with SIGKILL at a random moment after its first checkpoint
-(perhaps while a later one is being written; three trials at seeded random moments) resumes from ``checkpoints/last`` exactly as a run that
+(perhaps while a later one is being written; three killed trials at seeded random moments) resumes from ``checkpoints/last`` exactly as a run that
 was never killed resumes from the same step. (The recorder's and converters' SIGKILL case is in
 ``tests/test_recorder.py``: the same atomic writer.)"""
 
@@ -72,7 +72,11 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
     span = marks[1] - marks[0]
     rng = random.Random(0)
     resumed_steps = []
-    for trial in range(3):
+    # up to six trials, until three were killed before the end: on a loaded machine a run can outpace
+    # the reference, and a trial that finished before its kill tests nothing
+    for trial in range(6):
+        if len(resumed_steps) == 3:
+            break
         killed = tmp_path / f"killed{trial}"
         proc = subprocess.Popen([str(LEROBOT_TRAIN), *tiny_train_args(root, killed, "x_dp3", steps=STEPS)[1:], *EXTRA],
                                 env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
@@ -80,7 +84,7 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
         deadline = time.monotonic() + 300
         while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
-        delay = rng.uniform(0.0, span)  # somewhere in the steps and checkpoint writes that follow
+        delay = rng.uniform(0.0, 0.8 * span)  # somewhere in the steps and checkpoint writes that follow
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait()

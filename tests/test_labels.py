@@ -249,7 +249,7 @@ def test_dropping_refused_episodes_keeps_the_others_rows_in_order(tmp_path) -> N
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tiny_dataset import make_tiny_dataset
 
-    from lerobot_ximitator.labels.label import drop_episodes
+    from lerobot_ximitator.labels.refused import drop_episodes
 
     make_tiny_dataset(tmp_path / "ds", num_episodes=3, episode_length=6)
     ds = LeRobotDataset("local/tiny", root=tmp_path / "ds")
@@ -263,7 +263,7 @@ def test_dropping_refused_episodes_keeps_the_others_rows_in_order(tmp_path) -> N
 
 
 def test_the_sidecar_forgets_the_dropped_episodes() -> None:
-    from lerobot_ximitator.labels.label import without_episodes
+    from lerobot_ximitator.labels.refused import without_episodes
 
     sidecar = {"fps": 25, "kept": {"push": 3}, "episodes": [
         {"episode_index": i, "task": "push", "seed": 10 + i} for i in range(3)]}  # fmt: skip

@@ -40,9 +40,11 @@ from lerobot_ximitator.data.writer import (
 )
 from lerobot_ximitator.features import CALIBRATION_FILE, MARKERS_FILE, OBJECT_POSE, OBJECTS_FILE
 from lerobot_ximitator.labels.markers import MarkerEstimator, MarkerObservation, load_markers
+from lerobot_ximitator.labels.refused import drop_episodes, without_episodes
 from lerobot_ximitator.labels.report import (
     EpisodeLabels,
     LabelSummary,
+    animate_episode,
     error_summary,
     errors_per_frame,
     plot_episode,
@@ -357,7 +359,7 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
         labels[frames.start : frames.stop] = pose9d_from_matrix_np(result.poses[..., :3, :3], result.poses[..., :3, 3]).reshape(len(frames), -1)  # fmt: skip
         plot_episode(result, report_dir / f"episode_{ep:06d}.png")
         if cfg.animate:
-            _animate(labeller, result, report_dir / f"episode_{ep:06d}.gif")
+            animate_episode(labeller, result, report_dir / f"episode_{ep:06d}.gif")
         episodes.append(result)
     report: dict[str, Any] = {
         "dataset": {"repo_id": cfg.repo_id, "root": str(ds.root)}, "method": cfg.method,
@@ -397,66 +399,6 @@ def label_dataset(cfg: LabelPosesConfig, report_dir: Path) -> tuple[np.ndarray, 
                             f"{report_dir / 'report.json'}): " + " | ".join(failed) + " (or pass "
                             "--drop_refused=true to leave these episodes out)")  # fmt: skip
     return labels, episodes, ds
-
-
-def without_episodes(sidecar: dict[str, Any], dropped: list[int]) -> dict[str, Any]:
-    """The dataset sidecar (``meta/ximitator.json``) once ``dropped`` episodes are gone: a recorder's
-    per-episode list (seed, task) kept for the others, renumbered as LeRobot renumbers them, and the
-    per-task counts recounted."""
-    per_episode = sidecar.get("episodes")
-    if not isinstance(per_episode, list):
-        return dict(sidecar)
-    kept = [dict(e) for e in per_episode if int(e.get("episode_index", -1)) not in set(dropped)]
-    for new_index, entry in enumerate(kept):
-        entry["episode_index"] = new_index
-    out = {**sidecar, "episodes": kept}
-    if isinstance(sidecar.get("kept"), dict) and all("task" in e for e in kept):
-        out["kept"] = {task: sum(e["task"] == task for e in kept) for task in sidecar["kept"]}
-    return out
-
-
-def drop_episodes(
-    ds: Any, labels: np.ndarray, episodes: list[int], output_dir: Path, repo_id: str
-) -> tuple[Any, np.ndarray]:
-    """``ds`` without ``episodes`` (LeRobot's ``delete_episodes``, written to ``output_dir``) and the
-    rows of the (N, D) ``labels`` of the episodes kept, in the copy's frame order.
-
-    Video files that mix kept and dropped episodes are re-encoded by LeRobot with the dataset's own
-    encoder settings.
-    """
-    from lerobot.datasets.dataset_tools import delete_episodes
-
-    eps = ds.meta.episodes
-    keep = np.ones(len(labels), bool)
-    for e in episodes:
-        keep[int(eps["dataset_from_index"][e]) : int(eps["dataset_to_index"][e])] = False
-    kept = delete_episodes(ds, episodes, output_dir=output_dir, repo_id=repo_id)
-    if kept.meta.total_frames != int(keep.sum()):
-        raise RuntimeError(f"the copy without episodes {episodes} has {kept.meta.total_frames} frames, "
-                           f"expected {int(keep.sum())}")  # fmt: skip
-    return kept, labels[keep]
-
-
-def _animate(labeller: PoseLabeller, result: EpisodeLabels, path: Path) -> None:
-    from lerobot_ximitator.animation import EpisodeData, animate
-
-    if labeller.maker is None:
-        return  # marker labels of a dataset without depth: nothing to draw the cloud from
-    clouds = []
-    for index in labeller.episode_range(result.episode):
-        item = labeller.ds[index]
-        clouds.append(
-            labeller.maker.make(
-                {c: item[f"{IMAGES}.{c}{DEPTH_SUFFIX}"].numpy() for c in labeller.depth_cameras}
-            )
-        )
-    poses = pose9d_from_matrix_np(result.poses[..., :3, :3], result.poses[..., :3, 3]).reshape(
-        len(clouds), -1
-    )
-    title = f"episode {result.episode}: labels"
-    animate(
-        EpisodeData(np.stack(clouds)[..., :3], poses, None, None, title), path, stride=2, axis_length=0.05
-    )
 
 
 def label_poses(cfg: LabelPosesConfig) -> LabelSummary:

@@ -10,7 +10,7 @@ import numpy as np
 
 from lerobot_ximitator.labels.markers import MarkerObservation
 from lerobot_ximitator.labels.tracking import TrackQuality
-from lerobot_ximitator.pose import pose9d_to_matrix_np, transform_errors_np
+from lerobot_ximitator.pose import pose9d_from_matrix_np, pose9d_to_matrix_np, transform_errors_np
 
 
 @dataclass
@@ -103,3 +103,29 @@ def summary_of(errors: np.ndarray) -> dict[str, float]:
     return {"median_mm": float(np.median(mm)), "p90_mm": float(np.percentile(mm, 90)), "max_mm": float(mm.max()),
             "median_deg": float(np.median(deg)), "p90_deg": float(np.percentile(deg, 90)), "max_deg": float(deg.max()),
             "frames": int(len(mm))}  # fmt: skip
+
+
+def animate_episode(labeller: Any, result: EpisodeLabels, path: Path) -> None:
+    """The episode's depth cloud with the labels' axes drawn on it (lerobot-ximitator-viz's animation), for
+    ``--animate=true``; ``labeller`` is the :class:`~.label.PoseLabeller` that labelled it."""
+    from lerobot_ximitator.animation import EpisodeData, animate
+    from lerobot_ximitator.labels.label import IMAGES
+    from lerobot_ximitator.observation.depth import DEPTH_SUFFIX
+
+    if labeller.maker is None:
+        return  # marker labels of a dataset without depth: nothing to draw the cloud from
+    clouds = []
+    for index in labeller.episode_range(result.episode):
+        item = labeller.ds[index]
+        clouds.append(
+            labeller.maker.make(
+                {c: item[f"{IMAGES}.{c}{DEPTH_SUFFIX}"].numpy() for c in labeller.depth_cameras}
+            )
+        )
+    poses = pose9d_from_matrix_np(result.poses[..., :3, :3], result.poses[..., :3, 3]).reshape(
+        len(clouds), -1
+    )
+    title = f"episode {result.episode}: labels"
+    animate(
+        EpisodeData(np.stack(clouds)[..., :3], poses, None, None, title), path, stride=2, axis_length=0.05
+    )

@@ -80,7 +80,7 @@ class _ForkServer:
 _server: _ForkServer | None = None
 
 
-RUNTIME_ENV = frozenset({"MINARI_DATASETS_PATH", "WANDB_MODE", "WANDB_SILENT"})
+RUNTIME_ENV = frozenset({"MINARI_DATASETS_PATH", "PYTEST_CURRENT_TEST", "WANDB_MODE", "WANDB_SILENT"})
 """Variables read when a command runs, not when a module is imported: a command whose environment
 differs from the fork server's only in these still runs under it."""
 
@@ -106,6 +106,10 @@ def run_command(
             _server = _ForkServer()
         if _server.serves(args, env):
             return _server.run(args, env, timeout, cwd)
+        if os.environ.get("TEST_FORK_SERVER_LOG"):  # why a lerobot command started fresh (tuning the suite)
+            differ = sorted(k for k in {*env, *_server.env} - RUNTIME_ENV if env.get(k) != _server.env.get(k))
+            with open(os.environ["TEST_FORK_SERVER_LOG"], "a") as log:
+                log.write(f"{Path(args[0]).name} fresh: differ {differ}\n")
     return subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 

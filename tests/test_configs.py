@@ -19,6 +19,9 @@ EVAL = sorted((CONFIGS / "eval").glob("*.json"))
 def parse(config_class, argv: list[str]):
     """What lerobot-train / lerobot-eval's ``@parser.wrap()`` makes of ``argv``."""
     from lerobot.configs import parser
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()  # as lerobot-train's main does first: our policy types join the parser
 
     def entry(cfg):
         return cfg

@@ -54,9 +54,7 @@ class _ForkServer:
             self.proc.poll() is None
             and exe.parent == BIN
             and exe.name in self.scripts
-            # modules read some variables once, when imported: only the server's own environment
-            and {k: v for k, v in env.items() if k not in RUNTIME_ENV}
-            == {k: v for k, v in self.env.items() if k not in RUNTIME_ENV}
+            and _import_time(env) == _import_time(self.env)  # modules read these once, when imported
         )
 
     def run(
@@ -80,9 +78,18 @@ class _ForkServer:
 _server: _ForkServer | None = None
 
 
-RUNTIME_ENV = frozenset({"MINARI_DATASETS_PATH", "PYTEST_CURRENT_TEST", "WANDB_MODE", "WANDB_SILENT"})
-"""Variables read when a command runs, not when a module is imported: a command whose environment
-differs from the fork server's only in these still runs under it."""
+IMPORT_TIME_ENV = ("HF_", "HUGGINGFACE", "LEROBOT", "DATASETS", "TRANSFORMERS", "DIFFUSERS", "TORCH", "PYTORCH",
+                   "CUDA", "OMP_", "MKL_", "OPENBLAS", "MUJOCO", "PYOPENGL", "EGL", "PYTHON", "TQDM", "LD_", "XDG_",
+                   "HOME", "PATH")  # fmt: skip
+"""Prefixes of the variables that torch, LeRobot, Hugging Face's libraries, MuJoCo or Python read when the
+server imports them (``HF_LEROBOT_HOME``, ``HF_HUB_CACHE``, ``MUJOCO_GL``, ``PYTHONPATH``...): a command
+whose environment differs from the server's in one of them starts fresh. Others are read when a command
+runs (the child gets the command's whole environment), or are set by libraries the tests import
+(pettingzoo sets ``SDL_AUDIODRIVER``, pytest ``PYTEST_CURRENT_TEST``)."""
+
+
+def _import_time(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k.startswith(IMPORT_TIME_ENV)}
 
 
 def run_command(
@@ -106,8 +113,14 @@ def run_command(
             _server = _ForkServer()
         if _server.serves(args, env):
             return _server.run(args, env, timeout, cwd)
-        if os.environ.get("TEST_FORK_SERVER_LOG"):  # why a lerobot command started fresh (tuning the suite)
-            differ = sorted(k for k in {*env, *_server.env} - RUNTIME_ENV if env.get(k) != _server.env.get(k))
+        if (
+            os.environ.get("TEST_FORK_SERVER_LOG") and Path(args[0]).name in _server.scripts
+        ):  # why a lerobot command started fresh (tuning the suite)
+            differ = sorted(
+                k
+                for k in {*_import_time(env), *_import_time(_server.env)}
+                if env.get(k) != _server.env.get(k)
+            )
             with open(os.environ["TEST_FORK_SERVER_LOG"], "a") as log:
                 log.write(f"{Path(args[0]).name} fresh: differ {differ}\n")
     return subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout, cwd=cwd)

@@ -1,6 +1,6 @@
-"""Hard faults: ``lerobot-train`` killed with SIGKILL at a random moment after its first checkpoint
-(perhaps while a later one is being written; three killed trials at seeded random moments) resumes from ``checkpoints/last`` exactly as a run that
-was never killed resumes from the same step. (The recorder's and converters' SIGKILL case is in
+"""Hard faults: ``lerobot-train`` killed with SIGKILL at a seeded random moment after its first
+checkpoint (while a later one is being written, or during the steps after it; three killed trials)
+resumes from ``checkpoints/last`` exactly as a run that was never killed resumes from the same step. (The recorder's and converters' SIGKILL case is in
 ``tests/test_recorder.py``: the same atomic writer.)"""
 
 from __future__ import annotations
@@ -63,28 +63,25 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
 
     root = tmp_path / "ds"
     make_tiny_dataset(root, num_episodes=2, episode_length=20)
-    reference = tmp_path / "reference"  # never killed: checkpoints at steps 2, 4, 6
+    reference = tmp_path / "reference"  # never killed: checkpoints at steps 2, 4, ..., 10
     _run(tiny_train_args(root, reference, "x_dp3", steps=STEPS)[1:] + EXTRA)
-    # kill at a uniform moment of the reference's span between its first and last checkpoints
-    marks = [
-        (reference / "checkpoints" / f"{s:06d}" / "pretrained_model").stat().st_mtime for s in (2, STEPS)
-    ]
-    span = marks[1] - marks[0]
     rng = random.Random(0)
     resumed_steps = []
-    # up to six trials, until three were killed before the end: on a loaded machine a run can outpace
-    # the reference, and a trial that finished before its kill tests nothing
+    # Each trial is killed once the writing of a later checkpoint (4, 6 or 8) has begun, after a random
+    # 0-150 ms: during that write or during the steps after it. Triggered by the run's own progress, not
+    # by a clock measured on another run (a loaded machine makes those differ). Up to six trials, until
+    # three were killed before the end: one that finished first tests nothing.
     for trial in range(6):
         if len(resumed_steps) == 3:
             break
         killed = tmp_path / f"killed{trial}"
         proc = subprocess.Popen([str(LEROBOT_TRAIN), *tiny_train_args(root, killed, "x_dp3", steps=STEPS)[1:], *EXTRA],
                                 env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-        first = killed / "checkpoints" / "000002" / "pretrained_model" / "train_config.json"
+        writing = killed / "checkpoints" / f"{rng.choice([4, 6, 8]):06d}"
         deadline = time.monotonic() + 300
-        while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        delay = rng.uniform(0.0, 0.8 * span)  # somewhere in the steps and checkpoint writes that follow
+        while not writing.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        delay = rng.uniform(0.0, 0.15)
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
@@ -92,14 +89,16 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
         if proc.returncode == 0 or step == f"{STEPS:06d}":
             continue  # it had finished training before the kill: nothing to recover in this trial
         assert proc.returncode == -signal.SIGKILL
-        resumed_steps.append((step, round(delay, 2)))
+        resumed_steps.append((writing.name, step, round(delay, 3)))
         _resume(killed, step)
         clean = _copy_checkpoint(reference, tmp_path / f"clean{trial}", step)  # never killed, resumed alike
         _resume(clean, step)
         got, want = _final_state(killed), _final_state(clean)
         assert got.keys() == want.keys()
         different = [k for k in want if not torch.equal(got[k], want[k])]
-        assert not different, f"killed {delay:.2f} s after checkpoint 2, resumed from {step}: {different[:5]}"
+        assert not different, (
+            f"killed {delay:.3f} s into checkpoint {writing.name}, resumed from {step}: {different[:5]}"
+        )
         assert (
             int(got["training_state/ema_state.safetensors:ema_step"]) == STEPS
         )  # the EMA ran on, not restarted
@@ -115,4 +114,4 @@ def test_lerobot_train_killed_after_a_checkpoint_resumes_as_if_it_had_stopped_th
     _resume(reset, "000004")
     got, want = _final_state(reset), _final_state(clean)
     assert any(not torch.equal(got[k], want[k]) for k in want if k.startswith("pretrained_model"))
-    print("killed and resumed from (checkpoint, seconds after checkpoint 2):", resumed_steps)
+    print("killed (checkpoint being written, resumed from, seconds after its write began):", resumed_steps)

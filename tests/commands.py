@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from zygote import console_scripts
@@ -40,6 +41,7 @@ class _ForkServer:
     """This test process's tests/zygote.py, started on first use (one per pytest worker)."""
 
     def __init__(self) -> None:
+        self.lock = threading.Lock()  # one request at a time on the pipe (a runner may use threads)
         self.env = command_env()
         self.proc = subprocess.Popen([sys.executable, str(ZYGOTE)], env=self.env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, bufsize=1)  # fmt: skip
@@ -60,7 +62,7 @@ class _ForkServer:
     def run(
         self, args: list[str], env: dict[str, str], timeout: float, cwd: str | None
     ) -> subprocess.CompletedProcess:
-        with tempfile.TemporaryDirectory(prefix="zygote") as tmp:
+        with self.lock, tempfile.TemporaryDirectory(prefix="zygote") as tmp:
             out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
             request = {"argv": [str(a) for a in args], "env": env, "cwd": cwd or os.getcwd(), "stdout": str(out),
                        "stderr": str(err), "timeout": timeout}  # fmt: skip

@@ -5,14 +5,19 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import pytest
-from commands import BIN, run_command
+from commands import run_command
 
-from lerobot_ximitator.cli.reproduce import PROTOCOLS_DIR, ReproduceConfig, Runner, VariantSpec, parse_config
+from lerobot_ximitator.cli.reproduce import (
+    PROTOCOLS_DIR,
+    ReproduceConfig,
+    Runner,
+    VariantSpec,
+    main,
+    parse_config,
+)
 from lerobot_ximitator.cli.reproduce_report import markdown_table
 
 
@@ -81,19 +86,32 @@ def test_unknown_env_or_task_is_a_clear_error():
     assert ReproduceConfig(env="adroit", tasks=["door"], variants=[VariantSpec("x", "x_dp3")]).env == "adroit"
 
 
-def _reproduce(out: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
-    args = [str(BIN / "lerobot-ximitator-reproduce"), "--protocol=smoke", f"--output_dir={out}"]
-    proc = run_command(args, env=env, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return proc
+def _served_run(runner: Runner, args: list[str], log: Path) -> None:
+    """``Runner._run`` with each stage's command started from the tests' fork server (tests/zygote.py):
+    the same command lines, logs and failure as the runner's own, without each one's 8 s of imports."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    proc = run_command(args, env=runner.env, timeout=900)
+    log.write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        raise RuntimeError(
+            f"{Path(args[0]).name} failed (exit {proc.returncode}); log {log}:\n{proc.stderr[-3000:]}"
+        )
+
+
+def _reproduce(out: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> str:
+    """``lerobot-ximitator-reproduce --protocol=smoke`` (its ``main``, in this process); returns its stdout.
+    The runner's own ``_run`` (a plain subprocess per stage) runs in test_gpu_slice's dry run."""
+    monkeypatch.setattr(Runner, "_run", _served_run)
+    capsys.readouterr()
+    main(["--protocol=smoke", f"--output_dir={out}"])
+    return capsys.readouterr().out
 
 
 @pytest.mark.slow
-def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path):
+def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path, monkeypatch, capsys):
     out = tmp_path / "smoke"
-    proc = _reproduce(out)
-    assert "[2/2 cells done]" in proc.stdout and "training dp3" in proc.stdout
+    stdout = _reproduce(out, monkeypatch, capsys)
+    assert "[2/2 cells done]" in stdout and "training dp3" in stdout
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert sorted(r["variant"] for r in rows) == ["dp3", "x_dp3"]
@@ -119,8 +137,8 @@ def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path
     # an interrupted cell: no result.json, a half-written training directory
     (cell / "result.json").unlink()
     (cell / "train" / "checkpoints").rename(cell / "train" / "half_written")
-    proc = _reproduce(out)
-    assert "training x_dp3" in proc.stdout and "training dp3" not in proc.stdout  # only that cell again
-    assert "recording" not in proc.stdout  # the demos are kept
+    stdout = _reproduce(out, monkeypatch, capsys)
+    assert "training x_dp3" in stdout and "training dp3" not in stdout  # only that cell again
+    assert "recording" not in stdout  # the demos are kept
     assert (cell / "result.json").is_file() and not (cell / "train" / "half_written").exists()
     assert (out / "cells" / "reach-v3" / "dp3" / "seed0" / "result.json").stat().st_mtime == done_dp3

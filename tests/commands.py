@@ -38,26 +38,19 @@ def command_env(extra: dict[str, str] | None = None) -> dict[str, str]:
 
 
 class _ForkServer:
-    """This test process's tests/zygote.py, started on first use (one per pytest worker)."""
+    """A tests/zygote.py of this test process, started on first use with the environment ``env``."""
 
-    def __init__(self) -> None:
+    def __init__(self, env: dict[str, str]) -> None:
         self.lock = threading.Lock()  # one request at a time on the pipe (a runner may use threads)
-        self.env = command_env()
+        self.env = dict(env)
         self.proc = subprocess.Popen([sys.executable, str(ZYGOTE)], env=self.env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, bufsize=1)  # fmt: skip
         ready = self.proc.stdout.readline()
         if '"ready"' not in ready:
             raise RuntimeError(f"tests/zygote.py did not start: {ready!r}")
-        self.scripts = set(console_scripts())
 
-    def serves(self, args: list[str], env: dict[str, str]) -> bool:
-        exe = Path(str(args[0]))
-        return (
-            self.proc.poll() is None
-            and exe.parent == BIN
-            and exe.name in self.scripts
-            and _import_time(env) == _import_time(self.env)  # modules read these once, when imported
-        )
+    def alive(self) -> bool:
+        return self.proc.poll() is None
 
     def run(
         self, args: list[str], env: dict[str, str], timeout: float, cwd: str | None
@@ -77,7 +70,11 @@ class _ForkServer:
         return subprocess.CompletedProcess(args, reply["returncode"], stdout, stderr)
 
 
-_server: _ForkServer | None = None
+_servers: dict[tuple, _ForkServer] = {}
+"""One server per environment, as far as the imports read it (:data:`IMPORT_TIME_ENV`)."""
+MAX_SERVERS = 3
+"""More distinct environments than this in one worker: the others' commands start fresh processes."""
+_SCRIPTS = frozenset(console_scripts())
 
 
 IMPORT_TIME_ENV = ("HF_", "HUGGINGFACE", "LEROBOT", "DATASETS", "TRANSFORMERS", "DIFFUSERS", "TORCH", "PYTORCH",
@@ -85,7 +82,7 @@ IMPORT_TIME_ENV = ("HF_", "HUGGINGFACE", "LEROBOT", "DATASETS", "TRANSFORMERS", 
                    "HOME", "PATH")  # fmt: skip
 """Prefixes of the variables that torch, LeRobot, Hugging Face's libraries, MuJoCo or Python read when the
 server imports them (``HF_LEROBOT_HOME``, ``HF_HUB_CACHE``, ``MUJOCO_GL``, ``PYTHONPATH``...): a command
-whose environment differs from the server's in one of them starts fresh. Others are read when a command
+whose environment differs from a server's in one of them goes to another server. Others are read when a command
 runs (the child gets the command's whole environment), or are set by libraries the tests import
 (pettingzoo sets ``SDL_AUDIODRIVER``, pytest ``PYTEST_CURRENT_TEST``)."""
 
@@ -103,28 +100,24 @@ def run_command(
     text: bool = True,
 ) -> subprocess.CompletedProcess:
     """``subprocess.run(args, capture_output=True, text=True)`` for a test's command line: a ``lerobot*``
-    command of this venv in the standard environment runs as a child of the fork server (the same entry
-    point in its own process, without the imports' start-up); anything else as a plain subprocess.
-    ``TEST_FORK_SERVER=0`` turns the server off."""
-    global _server
+    command of this venv runs as a child of a fork server started with the same import-time environment
+    (the same entry point in its own process, without the imports' start-up); anything else as a plain
+    subprocess. ``TEST_FORK_SERVER=0`` turns the servers off."""
     assert capture_output and text, "test commands are always captured as text"
     args = [str(a) for a in args]
     env = command_env() if env is None else env
-    if os.environ.get("TEST_FORK_SERVER", "1") != "0":
-        if _server is None:
-            _server = _ForkServer()
-        if _server.serves(args, env):
-            return _server.run(args, env, timeout, cwd)
-        if (
-            os.environ.get("TEST_FORK_SERVER_LOG") and Path(args[0]).name in _server.scripts
-        ):  # why a lerobot command started fresh (tuning the suite)
-            differ = sorted(
-                k
-                for k in {*_import_time(env), *_import_time(_server.env)}
-                if env.get(k) != _server.env.get(k)
-            )
+    exe = Path(args[0])
+    if os.environ.get("TEST_FORK_SERVER", "1") != "0" and exe.parent == BIN and exe.name in _SCRIPTS:
+        # modules read these once, when imported: a server whose imports saw the same values
+        key = tuple(sorted(_import_time(env).items()))
+        server = _servers.get(key)
+        if server is None and len(_servers) < MAX_SERVERS:
+            server = _servers[key] = _ForkServer(env)
+        if server is not None and server.alive():
+            return server.run(args, env, timeout, cwd)
+        if os.environ.get("TEST_FORK_SERVER_LOG"):  # why a lerobot command started fresh (tuning the suite)
             with open(os.environ["TEST_FORK_SERVER_LOG"], "a") as log:
-                log.write(f"{Path(args[0]).name} fresh: differ {differ}\n")
+                log.write(f"{exe.name} fresh: {len(_servers)} servers already\n")
     return subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 

@@ -71,7 +71,9 @@ def test_marker_pose_matches_the_drawn_one(tilt_deg: float) -> None:
     est = MarkerEstimator(markers(), calibration())
     corners_only = est.estimate({"cam": image})[0]
     with_depth = est.estimate({"cam": image}, depths={"cam": depth_mm})[0]
-    for seen, mm, deg in ((corners_only, 1.5, 1.0), (with_depth, 1.5, 1.0)):
+    # from the corners alone the distance is the least sure: 0.1 pixel on this 37-pixel marker 0.8 m away is
+    # 2 mm along the view (and `auto` refines them with `subpix` there, `contour` where depth places it)
+    for seen, mm, deg in ((corners_only, 4.0, 1.0), (with_depth, 1.0, 0.5)):
         assert seen is not None and seen.cameras == ["cam"]
         err_m, err_deg = transform_errors_np(seen.pose, obj)
         assert err_m * 1000 < mm and err_deg < deg, (err_m, err_deg)
@@ -83,19 +85,92 @@ def test_marker_pose_matches_the_drawn_one(tilt_deg: float) -> None:
     assert transform_errors_np(small.pose, obj)[0] > 0.05
 
 
-@pytest.mark.parametrize("tilt_deg", [0.0, 35.0, 50.0])
-def test_depth_fixes_a_small_marker(tilt_deg: float) -> None:
-    """A 2 cm marker 0.8 m away is 12-15 pixels across: from its corners alone it is placed 3-10 cm off
+def test_depth_fixes_a_small_marker() -> None:
+    """A 2 cm marker 0.8 m away is 11-15 pixels across: from its corners alone it is placed centimetres off
     (a quarter pixel of corner error is 2% of its size, and IPPE's mirrored pose wins at some angles);
-    the depth on it gives its plane, and that plane picks the right one of IPPE's two poses."""
-    obj = transform(np.deg2rad([tilt_deg, 10.0, 20.0]), (0.05, 0.04, 0.02))
-    image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT, 0.02)
-    est = MarkerEstimator(markers(0.02), calibration())
-    corners_only = est.estimate({"cam": image})[0]
-    with_depth = est.estimate({"cam": image}, depths={"cam": depth_mm})[0]
-    assert transform_errors_np(corners_only.pose, obj)[0] > 0.01
-    err_m, err_deg = transform_errors_np(with_depth.pose, obj)
-    assert err_m < 0.002 and err_deg < 2.5, (err_m, err_deg)
+    the depth on it gives its plane, and that plane picks the right one of IPPE's two poses. Over eleven
+    tilts from 0 to 50 degrees, since on one pose alone a pixel's luck decides the angle."""
+    rng = np.random.default_rng(0)
+    errors = {"corners": [], "depth": []}
+    for tilt_deg in np.linspace(0.0, 50.0, 11):
+        obj = transform(np.deg2rad([tilt_deg, 10.0, rng.uniform(0, 360)]), (0.05, 0.04, 0.02))
+        image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT, 0.02)
+        est = MarkerEstimator(markers(0.02), calibration())
+        corners_only = est.estimate({"cam": image})[0]
+        with_depth = est.estimate({"cam": image}, depths={"cam": depth_mm})[0]
+        assert with_depth is not None, tilt_deg
+        errors["depth"].append(transform_errors_np(with_depth.pose, obj))
+        if corners_only is not None:
+            errors["corners"].append(transform_errors_np(corners_only.pose, obj))
+    corners_m, _ = np.median(errors["corners"], axis=0)
+    depth_m, depth_deg = np.median(errors["depth"], axis=0)
+    assert corners_m > 0.01, errors["corners"]
+    # measured: 0.4 mm / 0.6 deg median with `contour` corners (with `subpix`, 1.1 mm / 1.7 deg)
+    assert depth_m < 0.001 and depth_deg < 1.2, errors["depth"]
+    assert np.max(errors["depth"], axis=0)[0] < 0.003, errors["depth"]
+
+
+def test_the_sticker_covers_each_pixel_by_the_area_it_overlaps() -> None:
+    """A camera's pixel integrates the light over its area: a square from x = 10.25 to 20.25 (pixel centres
+    at integers, pixel 10 spans 9.5-10.5) covers a quarter of pixel 10's column and three quarters of
+    pixel 20's. Drawn with one sample per pixel, its edges snap to the pixel grid."""
+    from lerobot_ximitator.observation.sticker import _warp_supersampled
+
+    white = np.full((64, 64), 255, np.uint8)
+    corners = np.array([[10.25, 5.25], [20.25, 5.25], [20.25, 15.25], [10.25, 15.25]])
+    value, cover = _warp_supersampled(white, corners, 32, 24, supersample=8)
+    np.testing.assert_allclose(cover[10, [9, 10, 15, 20, 21]], [0.0, 0.25, 1.0, 0.75, 0.0], atol=0.02)
+    np.testing.assert_allclose(cover[[4, 5, 10, 15, 16], 15], [0.0, 0.25, 1.0, 0.75, 0.0], atol=0.02)
+    np.testing.assert_allclose(value, 255 * cover, atol=0.5)  # premultiplied by the coverage
+    assert abs(cover.sum() - 100.0) < 0.5  # the square's area, 10 x 10 pixels
+
+
+def test_a_nan_or_edge_on_corner_pose_is_not_a_label() -> None:
+    """IPPE returns a NaN second pose for a marker seen nearly edge-on; NaN passes every `>` check, so it
+    must be dropped before them, and a corner pose whose x axis is the depth plane's normal names no
+    in-plane angle."""
+    from lerobot_ximitator.labels.markers import refine_with_depth
+
+    obj = transform(np.deg2rad([20.0, 10.0, 20.0]), (0.05, 0.04, 0.02))
+    marker_in_cam = np.linalg.inv(CAM_TO_BASE) @ obj @ MARKER_ON_OBJECT
+    _, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT)
+    cal = calibration()["cam"]
+    corners = np.array([[-0.025, 0.025, 0], [0.025, 0.025, 0], [0.025, -0.025, 0], [-0.025, -0.025, 0]])
+    cam_pts = corners @ marker_in_cam[:3, :3].T + marker_in_cam[:3, 3]
+    px = np.stack(
+        [K.fx * cam_pts[:, 0] / cam_pts[:, 2] + K.cx, K.fy * cam_pts[:, 1] / cam_pts[:, 2] + K.cy], 1
+    )
+    nan_pose = np.full((4, 4), np.nan)
+    good = refine_with_depth([nan_pose, marker_in_cam], px, depth_mm, cal)
+    assert good is not None and np.isfinite(good).all()
+    assert transform_errors_np(good, marker_in_cam)[1] < 0.5
+    edge_on = marker_in_cam.copy()
+    edge_on[:3, :3] = (
+        marker_in_cam[:3, :3] @ Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    )  # x -> normal
+    assert refine_with_depth([edge_on], px, depth_mm, cal) is None
+    with pytest.raises(ValueError, match="corner_refinement"):
+        MarkerEstimator(markers(), calibration(), corner_refinement="sub-pixel")
+
+
+def test_the_estimator_drops_a_nan_pose_from_ippe(monkeypatch) -> None:
+    import cv2
+
+    real = cv2.solvePnPGeneric
+
+    def with_a_nan_first(*args, **kwargs):
+        n, rvecs, tvecs, errs = real(*args, **kwargs)
+        nan = np.full((3, 1), np.nan)
+        return n + 1, (nan, *rvecs), (nan, *tvecs), np.vstack([[[np.nan]], np.asarray(errs).reshape(-1, 1)])
+
+    monkeypatch.setattr(cv2, "solvePnPGeneric", with_a_nan_first)
+    obj = transform(np.deg2rad([20.0, 10.0, 20.0]), (0.05, 0.04, 0.02))
+    image, depth_mm = scene_with_marker(obj @ MARKER_ON_OBJECT)
+    est = MarkerEstimator(markers(), calibration())
+    for depths in (None, {"cam": depth_mm}):
+        seen = est.estimate({"cam": image}, depths=depths)[0]
+        assert seen is not None and np.isfinite(seen.pose).all() and np.isfinite(seen.reprojection_px)
+        assert transform_errors_np(seen.pose, obj)[0] < 0.005
 
 
 def test_two_cameras_are_fused_and_one_is_enough() -> None:

@@ -39,7 +39,12 @@ from lerobot_ximitator.data.writer import (
     write_json_atomic,
 )
 from lerobot_ximitator.features import CALIBRATION_FILE, MARKERS_FILE, OBJECT_POSE, OBJECTS_FILE
-from lerobot_ximitator.labels.markers import MarkerEstimator, MarkerObservation, load_markers
+from lerobot_ximitator.labels.markers import (
+    CORNER_REFINEMENTS,
+    MarkerEstimator,
+    MarkerObservation,
+    load_markers,
+)
 from lerobot_ximitator.labels.refused import drop_episodes, without_episodes
 from lerobot_ximitator.labels.report import (
     EpisodeLabels,
@@ -81,6 +86,9 @@ class LabelPosesConfig:
             frame; episodes it lacks start where their marker is first seen.
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
+        marker_corners: how ArUco refines a marker's corners: ``auto`` (``contour`` where the pose is
+            refined with depth, else ``subpix``), ``contour``, ``subpix``, ``apriltag`` or ``none``
+            (:class:`~.markers.MarkerEstimator`).
         max_marker_step_m, max_marker_step_deg: ``marker``: a pose that moved more than this per frame
             since the last measured one is flagged (a misread marker); generous: a lifted block moves 4-5 cm
             per frame at Fetch's 25 Hz.
@@ -110,6 +118,7 @@ class LabelPosesConfig:
     objects: str | None = None
     initial_poses: str | None = None
     marker_depth: bool = True
+    marker_corners: str = "auto"
     max_marker_step_m: float = 0.1
     max_marker_step_deg: float = 30.0
     max_marker_offset_m: float = 0.01
@@ -131,6 +140,10 @@ class LabelPosesConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"--method must be one of {METHODS}, got {self.method!r}")
+        if self.marker_corners not in ("auto", *CORNER_REFINEMENTS):
+            raise ValueError(
+                f"--marker_corners must be auto or one of {CORNER_REFINEMENTS}, got {self.marker_corners!r}"
+            )
         if self.max_gap < 0 or self.smooth_window < 1 or self.smooth_window % 2 == 0 or self.pixel_stride < 1:
             raise ValueError("need max_gap >= 0, an odd smooth_window >= 1 and pixel_stride >= 1")
 
@@ -159,7 +172,7 @@ class PoseLabeller:
         # cameras whose colour image is registered to their depth image: marker poses refined with depth
         self.marker_depth_cameras = [c for c in self.marker_cameras if cfg.marker_depth and self.calibration[c].color
                                      and f"{IMAGES}.{c}{DEPTH_SUFFIX}" in self.features]  # fmt: skip
-        self.estimator = MarkerEstimator(self.markers, {n: self.calibration[n] for n in self.marker_cameras}) if self.markers else None  # fmt: skip
+        self.estimator = MarkerEstimator(self.markers, {n: self.calibration[n] for n in self.marker_cameras}, corner_refinement=cfg.marker_corners) if self.markers else None  # fmt: skip
         self.models, self.initial_poses, self.maker = [], {}, None
         if cfg.method == "marker" and self.markers is None:
             raise FileNotFoundError(f"--method=marker needs the markers file: {markers_path} does not exist; pass "

@@ -107,6 +107,10 @@ class MarkerObservation:
     side_px: float = 0.0
 
 
+CORNER_REFINEMENTS = ("none", "subpix", "contour", "apriltag")
+"""ArUco's corner refinements, by the names ``cv2.aruco.CORNER_REFINE_*`` give them (lower case)."""
+
+
 class MarkerEstimator:
     """Finds each object's marker in the colour images of the calibrated cameras.
 
@@ -118,6 +122,14 @@ class MarkerEstimator:
         ambiguity_ratio: IPPE's second pose counts as ambiguous when its reprojection error is below this
             times the first's; then the one nearer the previous pose is kept.
         min_side_px: markers smaller than this in an image are dropped (too few pixels to trust).
+        corner_refinement: how ArUco refines the corners it found (``cv2.aruco.CORNER_REFINE_<name>``), or
+            ``auto``: ``contour`` in the cameras whose pose is refined with depth, ``subpix`` in the others.
+            Measured (``benchmarks/probes/marker_corners.txt``): ``contour`` (lines fitted to the square's
+            edges) halves ``subpix``'s angle error (0.9 against 2.1 degrees median on a 12-pixel marker,
+            0.5 against 1.3 at 19 pixels) but places the corners about half a pixel inwards, so that from
+            the corners alone a 38-pixel marker is put 2 cm too far: with depth the distance comes from
+            the depth plane and only the angle from the corners. ``apriltag`` is as accurate but finds
+            fewer small markers.
     """
 
     def __init__(
@@ -127,17 +139,30 @@ class MarkerEstimator:
         max_reprojection_px: float = 2.0,
         ambiguity_ratio: float = 3.0,
         min_side_px: float = 8.0,
+        corner_refinement: str = "auto",
     ) -> None:
         import cv2
 
+        if corner_refinement not in ("auto", *CORNER_REFINEMENTS):
+            raise ValueError(
+                f"corner_refinement must be 'auto' or one of {CORNER_REFINEMENTS}, got {corner_refinement!r}"
+            )
         self.markers, self.calibration = markers, calibration
         self.max_reprojection_px, self.ambiguity_ratio, self.min_side_px = (
             max_reprojection_px, ambiguity_ratio, min_side_px,
         )  # fmt: skip
-        params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(markers.dictionary), params)
+        self.corner_refinement = corner_refinement
+        self._detectors = {}
+        for name in {"contour", "subpix"} if corner_refinement == "auto" else {corner_refinement}:
+            params = cv2.aruco.DetectorParameters()
+            params.cornerRefinementMethod = getattr(cv2.aruco, f"CORNER_REFINE_{name.upper()}")
+            self._detectors[name] = cv2.aruco.ArucoDetector(aruco_dictionary(markers.dictionary), params)
         self._by_id = {m.marker_id: k for k, m in enumerate(markers.objects)}
+
+    def _detector(self, with_depth: bool):
+        if self.corner_refinement == "auto":
+            return self._detectors["contour" if with_depth else "subpix"]
+        return self._detectors[self.corner_refinement]
 
     def estimate(
         self,
@@ -162,7 +187,7 @@ class MarkerEstimator:
             if grey.shape != (calib.height, calib.width):
                 raise ValueError(f"image of camera {name!r} is {grey.shape[1]}x{grey.shape[0]}, its calibration "
                                  f"{calib.width}x{calib.height}: calibrate at the recorded resolution")  # fmt: skip
-            corners, ids, _ = self.detector.detectMarkers(grey)
+            corners, ids, _ = self._detector(depths is not None and name in depths).detectMarkers(grey)
             if ids is None:
                 continue
             k_mat = np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1]], np.float64)
@@ -183,7 +208,16 @@ class MarkerEstimator:
                 )
                 if n == 0:
                     continue
-                errs = np.asarray(errs).reshape(-1)
+                errs = np.asarray(errs, np.float64).reshape(-1)
+                # IPPE can return a NaN second solution (a marker seen nearly edge-on): drop it here, since
+                # every comparison with NaN is False and it would pass the checks below
+                finite = [
+                    i for i in range(int(n)) if np.isfinite(errs[i]) and np.isfinite(rvecs[i]).all()
+                    and np.isfinite(tvecs[i]).all()
+                ]  # fmt: skip
+                if not finite:
+                    continue
+                rvecs, tvecs, errs = [rvecs[i] for i in finite], [tvecs[i] for i in finite], errs[finite]
                 candidates = []
                 for rvec, tvec in zip(rvecs, tvecs, strict=True):
                     marker_to_cam = np.eye(4)
@@ -239,6 +273,9 @@ def refine_with_depth(
     """
     import cv2
 
+    candidates = [c for c in candidates if np.isfinite(c).all()]
+    if not candidates:
+        return None
     h, w = depth.shape[-2:]
     mask = np.zeros((h, w), np.uint8)
     centre = corners_px.mean(axis=0)
@@ -277,6 +314,8 @@ def refine_with_depth(
     # measured 3.9 deg against 0.3 on a 20-pixel marker seen at a slant)
     marker_to_cam = max(candidates, key=lambda c: float(c[:3, 2] @ normal))
     x = marker_to_cam[:3, 0] - (marker_to_cam[:3, 0] @ normal) * normal
+    if not np.linalg.norm(x) > 0.5:  # (NaN-safe) the corners' x lies within 30 deg of the depth's normal:
+        return None  # the square the corners see is not the plane the depth sees
     x /= np.linalg.norm(x)
     out = np.eye(4)
     out[:3, :3] = np.stack([x, np.cross(normal, x), normal], axis=1)

@@ -59,6 +59,7 @@ def draw_sticker(
     sticker: np.ndarray,
     side_m: float,
     depth_tol_m: float = 0.004,
+    supersample: int = 8,
 ) -> tuple[np.ndarray, int]:
     """Draw ``sticker`` (S, S) uint8 grey, a square of ``side_m`` centred on the marker frame, into ``rgb``.
 
@@ -71,11 +72,14 @@ def draw_sticker(
         side_m: the sticker's side in metres (:func:`sticker_side_m`).
         depth_tol_m: a pixel shows the sticker unless the render there is nearer than the sticker's
             plane by more than this (the face under the sticker is at the plane itself).
+        supersample: each pixel's value is the mean of ``supersample`` x ``supersample`` samples over its
+            area, as a camera's pixel integrates the light on it. With one sample per pixel (1) the
+            marker's edges snap to the pixel grid: on a 17-pixel marker that alone turns its corners'
+            in-plane angle by 1-3 degrees (``benchmarks/probes/probe_sticker_aliasing.py``).
 
     Returns:
         (the image with the sticker, how many pixels show it).
     """
-    import cv2
 
     h, w = rgb.shape[:2]
     cam_from_marker = np.linalg.inv(np.asarray(camera_to_world, np.float64)) @ np.asarray(marker_to_world)
@@ -89,11 +93,7 @@ def draw_sticker(
         return rgb.copy(), 0
     k = intrinsics
     px = np.stack([k.fx * cam[:, 0] / cam[:, 2] + k.cx, k.fy * cam[:, 1] / cam[:, 2] + k.cy], axis=1)
-    s = sticker.shape[0]
-    src = np.array([[-0.5, -0.5], [s - 0.5, -0.5], [s - 0.5, s - 0.5], [-0.5, s - 0.5]], np.float32)
-    homography = cv2.getPerspectiveTransform(src, px.astype(np.float32))
-    warped = cv2.warpPerspective(sticker.astype(np.float32), homography, (w, h), flags=cv2.INTER_LINEAR)
-    cover = cv2.warpPerspective(np.ones((s, s), np.float32), homography, (w, h), flags=cv2.INTER_LINEAR)
+    warped, cover = _warp_supersampled(sticker, px, w, h, supersample)
     rows, cols = np.nonzero(cover > 0.0)
     if rows.size == 0:
         return rgb.copy(), 0
@@ -114,3 +114,42 @@ def draw_sticker(
         .astype(np.uint8)
     )
     return out, int(rows.size)
+
+
+def _warp_supersampled(
+    sticker: np.ndarray, corners_px: np.ndarray, width: int, height: int, supersample: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sticker warped onto the image's pixels at ``corners_px`` (4, 2), area-averaged.
+
+    Returns (value, coverage), both (height, width) float32: the sticker's grey premultiplied by the
+    fraction of each pixel it covers, and that fraction. Only the sticker's bounding box is rendered,
+    at ``supersample`` times the resolution, then averaged down in blocks (``cv2.INTER_AREA``).
+    """
+    import cv2
+
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    value = np.zeros((height, width), np.float32)
+    cover = np.zeros((height, width), np.float32)
+    x0 = max(int(np.floor(corners_px[:, 0].min())) - 1, 0)
+    y0 = max(int(np.floor(corners_px[:, 1].min())) - 1, 0)
+    x1 = min(int(np.ceil(corners_px[:, 0].max())) + 2, width)
+    y1 = min(int(np.ceil(corners_px[:, 1].max())) + 2, height)
+    if x1 <= x0 or y1 <= y0:
+        return value, cover
+    # a sticker that fills much of the image has edges many pixels long, where the grid's steps average
+    # out: fewer samples keep the fine image within about 4 M pixels
+    k = max(1, min(supersample, int(np.sqrt(4e6 / ((x1 - x0) * (y1 - y0))))))
+    # sub-pixel (a, b) of the box has its centre at image x = x0 + (b + 0.5) / k - 0.5 (pixel centres at
+    # integers): so the box's sub-pixel coordinates are b = (x - x0 + 0.5) * k - 0.5
+    to_box = np.array([[k, 0.0, (0.5 - x0) * k - 0.5], [0.0, k, (0.5 - y0) * k - 0.5], [0.0, 0.0, 1.0]])
+    s = sticker.shape[0]
+    src = np.array([[-0.5, -0.5], [s - 0.5, -0.5], [s - 0.5, s - 0.5], [-0.5, s - 0.5]], np.float32)
+    homography = to_box @ cv2.getPerspectiveTransform(src, corners_px.astype(np.float32))
+    size = ((x1 - x0) * k, (y1 - y0) * k)
+    fine = cv2.warpPerspective(sticker.astype(np.float32), homography, size, flags=cv2.INTER_LINEAR)
+    fine_cover = cv2.warpPerspective(np.ones((s, s), np.float32), homography, size, flags=cv2.INTER_LINEAR)
+    box = (x1 - x0, y1 - y0)
+    value[y0:y1, x0:x1] = cv2.resize(fine, box, interpolation=cv2.INTER_AREA)
+    cover[y0:y1, x0:x1] = cv2.resize(fine_cover, box, interpolation=cv2.INTER_AREA)
+    return value, cover

@@ -7,18 +7,23 @@
 #   4. evaluate each in stock lerobot-eval --env.type=aloha (the same EVAL_EPISODES seeds, from 100000:
 #      no demo used those).
 # Every stage that finished is skipped when the script runs again.
-# Knobs: EPISODES, CHUNK, STEPS, BATCH, EVAL_EPISODES, EVAL_LENGTH (LeRobot's 400), DEVICE, OUT, ARGS (policy flags for both; default: the
-# CPU-sized ACT of scripts/act_cpu_args.sh; on a GPU pass the config files instead: CONFIG=1 uses
+# Knobs: EPISODES, CHUNK, STEPS, BATCH, EVAL_EPISODES, EVAL_LENGTH (LeRobot's 400), DEVICE, OUT, LOG_FREQ (training log
+# lines, with each step's time), ARGS (policy flags for both, split on spaces; default: the CPU-sized ACT of
+# scripts/act_cpu_args.sh; on a GPU pass the config files instead: CONFIG=1 uses
 # configs/train/{act,x_act}_aloha_transfer_cube.json). Writes $OUT/results.json and prints it.
+# The CPU cost at tiny size (benchmarks/results/aloha_cost.txt):
+#   EPISODES=2 CHUNK=2 STEPS=20 LOG_FREQ=5 EVAL_EPISODES=1 OUT=/tmp/aloha_cost bash benchmarks/aloha_compare.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-50}; CHUNK=${CHUNK:-10}; STEPS=${STEPS:-2000}; BATCH=${BATCH:-8}
 EVAL_EPISODES=${EVAL_EPISODES:-50}; EVAL_LENGTH=${EVAL_LENGTH:-400}; DEVICE=${DEVICE:-cpu}; OUT=${OUT:-outputs/aloha_compare}; CONFIG=${CONFIG:-0}
+LOG_FREQ=${LOG_FREQ:-200}
 TASK=AlohaTransferCube-v0
 export HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} MUJOCO_GL=${MUJOCO_GL:-egl}
 BIN=.venv/bin
 # shellcheck source=../scripts/act_cpu_args.sh
 source scripts/act_cpu_args.sh
+if [[ -n "${ARGS:-}" ]]; then read -r -a ACT_ARGS <<< "$ARGS"; fi
 mkdir -p "$OUT"
 chunks=()
 for ((k = 0; k * CHUNK < EPISODES; k++)); do
@@ -48,7 +53,7 @@ for policy in act x_act; do
     echo "== train $policy"
     $BIN/lerobot-train "${flags[@]}" --dataset.repo_id=local/aloha_demos --dataset.root="$OUT/demos" \
       --output_dir="$OUT/train_$policy" --steps="$STEPS" --batch_size="$BATCH" --save_freq="$STEPS" \
-      --policy.device="$DEVICE" --num_workers=0
+      --log_freq="$LOG_FREQ" --policy.device="$DEVICE" --num_workers=0
   fi
   if [[ ! -f "$OUT/eval_$policy/eval_info.json" ]]; then
     echo "== eval $policy"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lerobot_ximitator.labels.markers import MarkerEstimator, parse_markers
+from lerobot_ximitator.labels.markers import MarkerEstimator, edge_axis_deg, parse_markers
 from lerobot_ximitator.labels.tracking import DepthTracker, TrackSettings, load_object_model, model_from_mesh
 from lerobot_ximitator.labels.trajectory import LabelGapError, fill_gaps, smooth
 from lerobot_ximitator.observation.camera import Intrinsics
@@ -108,6 +108,33 @@ def test_depth_fixes_a_small_marker() -> None:
     # measured: 0.4 mm / 0.6 deg median with `contour` corners (with `subpix`, 1.1 mm / 1.7 deg)
     assert depth_m < 0.001 and depth_deg < 1.2, errors["depth"]
     assert np.max(errors["depth"], axis=0)[0] < 0.003, errors["depth"]
+
+
+def test_edge_axis_deg_is_the_nearest_edge_s_angle_to_a_pixel_row_or_column() -> None:
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    for turn_deg in (0.0, 3.0, 30.0, 45.0, 87.0, 120.0):
+        c, s = np.cos(np.radians(turn_deg)), np.sin(np.radians(turn_deg))
+        turned = square @ np.array([[c, s], [-s, c]])
+        expected = min(turn_deg % 90.0, 90.0 - turn_deg % 90.0)
+        assert edge_axis_deg(turned) == pytest.approx(expected, abs=1e-9), turn_deg
+
+
+@pytest.mark.parametrize("turn_deg, refinement", [(0.0, "subpix"), (2.0, "subpix"), (25.0, "contour")])
+def test_auto_corners_are_contour_s_unless_an_edge_lies_along_the_pixel_grid(turn_deg, refinement) -> None:
+    """``contour`` fits lines to an edge's pixel coordinates, so an edge along a pixel column snaps to it
+    (MetaWorld's upright door: 1.3 degrees against subpix's 0.5). ``auto`` takes subpix's corners there,
+    contour's elsewhere, and subpix's in any camera without depth."""
+    marker = transform(np.deg2rad([20.0, 0.0, turn_deg]), (0.02, 0.01, 0.0))
+    image, _ = scene_with_marker(marker, 0.03)
+    grey = image[..., 0]
+    est = MarkerEstimator(markers(0.03), calibration())
+    by = {name: est._detectors[name].detectMarkers(grey)[0][0] for name in ("subpix", "contour")}
+    assert np.abs(by["subpix"] - by["contour"]).max() > 0.05  # the two refinements differ on this image
+    with_depth, ids = est._detect(grey, with_depth=True)
+    assert ids == [3]
+    np.testing.assert_array_equal(with_depth[0], by[refinement])
+    without_depth, _ = est._detect(grey, with_depth=False)
+    np.testing.assert_array_equal(without_depth[0], by["subpix"])
 
 
 def test_the_sticker_covers_each_pixel_by_the_area_it_overlaps() -> None:

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
 import test_labels as scene  # noqa: E402  (the tests' camera, plane depth and marker file)
 
-from lerobot_ximitator.labels.markers import MarkerEstimator, aruco_dictionary  # noqa: E402
+from lerobot_ximitator.labels.markers import MarkerEstimator  # noqa: E402
 from lerobot_ximitator.observation.sticker import draw_sticker, marker_image, sticker_side_m  # noqa: E402
 from lerobot_ximitator.pose import transform_errors_np  # noqa: E402
 
@@ -45,10 +45,9 @@ def scenes(size_m: float, supersample: int, seed: int = 0) -> list[tuple[np.ndar
 
 
 def measure(cases, size_m: float, refinement: str) -> str:
-    est = MarkerEstimator(scene.markers(size_m=size_m), scene.calibration())
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = getattr(cv2.aruco, f"CORNER_REFINE_{refinement}")
-    est.detector = cv2.aruco.ArucoDetector(aruco_dictionary("DICT_4X4_50"), params)
+    est = MarkerEstimator(
+        scene.markers(size_m=size_m), scene.calibration(), corner_refinement=refinement.lower()
+    )
     in_plane, total, mm, side, corners_mm, corners_deg = [], [], [], [], [], []
     on_object = scene.MARKER_ON_OBJECT[:3, :3]
     for obj, image, depth in cases:
@@ -79,7 +78,7 @@ def main() -> None:
     for size_m in (0.016, 0.025, 0.05):
         for supersample in (1, 8):
             cases = scenes(size_m, supersample)
-            for refinement in ("NONE", "SUBPIX", "CONTOUR", "APRILTAG"):
+            for refinement in ("NONE", "SUBPIX", "CONTOUR", "APRILTAG", "AUTO"):
                 print(f"marker {size_m * 1000:.0f} mm, sticker drawn with {supersample}x{supersample} samples per pixel: "
                       + measure(cases, size_m, refinement))  # fmt: skip
 

@@ -87,7 +87,7 @@ class LabelPosesConfig:
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
         marker_corners: how ArUco refines a marker's corners: ``auto`` (``contour`` where the pose is
-            refined with depth, else ``subpix``), ``contour``, ``subpix``, ``apriltag`` or ``none``
+            refined with depth and no marker edge lies along an image axis, else ``subpix``), ``contour``, ``subpix``, ``apriltag`` or ``none``
             (:class:`~.markers.MarkerEstimator`).
         max_marker_step_m, max_marker_step_deg: ``marker``: a pose that moved more than this per frame
             since the last measured one is flagged (a misread marker); generous: a lifted block moves 4-5 cm

@@ -123,13 +123,19 @@ class MarkerEstimator:
             times the first's; then the one nearer the previous pose is kept.
         min_side_px: markers smaller than this in an image are dropped (too few pixels to trust).
         corner_refinement: how ArUco refines the corners it found (``cv2.aruco.CORNER_REFINE_<name>``), or
-            ``auto``: ``contour`` in the cameras whose pose is refined with depth, ``subpix`` in the others.
-            Measured (``benchmarks/probes/marker_corners.txt``): ``contour`` (lines fitted to the square's
-            edges) halves ``subpix``'s angle error (0.9 against 2.1 degrees median on a 12-pixel marker,
-            0.5 against 1.3 at 19 pixels) but places the corners about half a pixel inwards, so that from
-            the corners alone a 38-pixel marker is put 2 cm too far: with depth the distance comes from
-            the depth plane and only the angle from the corners. ``apriltag`` is as accurate but finds
-            fewer small markers.
+            ``auto``: ``contour`` in the cameras whose pose is refined with depth (except as
+            ``contour_axis_deg`` says), ``subpix`` in the others. Measured
+            (``benchmarks/probes/marker_corners.txt``): ``contour`` (lines fitted to the square's edges)
+            halves ``subpix``'s angle error (0.9 against 2.1 degrees median on a 12-pixel marker, 0.5
+            against 1.3 at 19 pixels) but places the corners about half a pixel inwards, so that from the
+            corners alone a 38-pixel marker is put 2 cm too far: with depth the distance comes from the
+            depth plane and only the angle and the centre from the corners. ``apriltag`` is as accurate
+            but finds fewer small markers.
+        contour_axis_deg: ``auto`` keeps ``subpix`` corners for a marker with an edge within this angle of
+            an image axis: ``contour`` fits its lines to the edge's pixel coordinates, so such a line
+            snaps to a pixel column or row. On MetaWorld's door (upright, its marker's sides vertical in
+            corner2's image) ``contour`` gave 1.3 degrees median against ``subpix``'s 0.5, which the door's
+            lever from marker to hinge made 5.1 mm against 1.9 (``docs/labels.md``).
     """
 
     def __init__(
@@ -140,6 +146,7 @@ class MarkerEstimator:
         ambiguity_ratio: float = 3.0,
         min_side_px: float = 8.0,
         corner_refinement: str = "auto",
+        contour_axis_deg: float = 5.0,
     ) -> None:
         import cv2
 
@@ -151,7 +158,7 @@ class MarkerEstimator:
         self.max_reprojection_px, self.ambiguity_ratio, self.min_side_px = (
             max_reprojection_px, ambiguity_ratio, min_side_px,
         )  # fmt: skip
-        self.corner_refinement = corner_refinement
+        self.corner_refinement, self.contour_axis_deg = corner_refinement, contour_axis_deg
         self._detectors = {}
         for name in {"contour", "subpix"} if corner_refinement == "auto" else {corner_refinement}:
             params = cv2.aruco.DetectorParameters()
@@ -159,10 +166,22 @@ class MarkerEstimator:
             self._detectors[name] = cv2.aruco.ArucoDetector(aruco_dictionary(markers.dictionary), params)
         self._by_id = {m.marker_id: k for k, m in enumerate(markers.objects)}
 
-    def _detector(self, with_depth: bool):
-        if self.corner_refinement == "auto":
-            return self._detectors["contour" if with_depth else "subpix"]
-        return self._detectors[self.corner_refinement]
+    def _detect(self, grey: np.ndarray, with_depth: bool) -> tuple[list[np.ndarray], list[int]]:
+        """The markers in one grey image: each one's four corners (4, 2) and its id."""
+        if self.corner_refinement != "auto":
+            corners, ids, _ = self._detectors[self.corner_refinement].detectMarkers(grey)
+            return list(corners), [] if ids is None else [int(i) for i in ids.reshape(-1)]
+        corners, ids, _ = self._detectors["subpix"].detectMarkers(grey)
+        corners, ids = list(corners), [] if ids is None else [int(i) for i in ids.reshape(-1)]
+        if with_depth and corners:
+            fitted, fitted_ids, _ = self._detectors["contour"].detectMarkers(grey)
+            by_id = (
+                {} if fitted_ids is None else dict(zip(fitted_ids.reshape(-1).tolist(), fitted, strict=True))
+            )
+            for k, marker_id in enumerate(ids):
+                if marker_id in by_id and edge_axis_deg(by_id[marker_id]) >= self.contour_axis_deg:
+                    corners[k] = by_id[marker_id]
+        return corners, ids
 
     def estimate(
         self,
@@ -187,19 +206,17 @@ class MarkerEstimator:
             if grey.shape != (calib.height, calib.width):
                 raise ValueError(f"image of camera {name!r} is {grey.shape[1]}x{grey.shape[0]}, its calibration "
                                  f"{calib.width}x{calib.height}: calibrate at the recorded resolution")  # fmt: skip
-            corners, ids, _ = self._detector(depths is not None and name in depths).detectMarkers(grey)
-            if ids is None:
-                continue
+            corners, ids = self._detect(grey, with_depth=depths is not None and name in depths)
             k_mat = np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1]], np.float64)
             cam_to_base = np.asarray(calib.camera_to_base, np.float64)
-            for c, marker_id in zip(corners, ids.reshape(-1), strict=True):
-                k = self._by_id.get(int(marker_id))
+            for c, marker_id in zip(corners, ids, strict=True):
+                k = self._by_id.get(marker_id)
                 if k is None:
                     continue
                 spec = self.markers.objects[k]
                 img_pts = c.reshape(4, 2).astype(np.float64)
-                side_px = float(np.mean(np.linalg.norm(img_pts - np.roll(img_pts, 1, axis=0), axis=1)))
-                if side_px < self.min_side_px:
+                side = side_px(img_pts)
+                if side < self.min_side_px:
                     continue
                 h = spec.size_m / 2.0
                 obj_pts = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
@@ -242,7 +259,7 @@ class MarkerEstimator:
                     if refined is None:
                         continue  # no depth on the marker: an occluded or mis-detected square
                     pose = cam_to_base @ refined @ np.linalg.inv(spec.marker_to_object)
-                views[k].append((pose, float(errs[pick]), name, side_px))
+                views[k].append((pose, float(errs[pick]), name, side))
         out: list[MarkerObservation | None] = []
         for seen in views:
             if not seen:
@@ -253,6 +270,20 @@ class MarkerEstimator:
             err = float(np.sqrt(np.average([e * e for _, e, _, _ in seen], weights=weights)))
             out.append(MarkerObservation(pose, err, [s[2] for s in seen], max(s[3] for s in seen)))
         return out
+
+
+def edge_axis_deg(corners_px: np.ndarray) -> float:
+    """How near a marker's nearest edge lies to an image axis, in degrees (0: along a row or a column)."""
+    corners_px = np.asarray(corners_px, np.float64).reshape(4, 2)
+    edges = np.roll(corners_px, -1, axis=0) - corners_px
+    angles = np.degrees(np.arctan2(edges[:, 1], edges[:, 0])) % 90.0
+    return float(np.min(np.minimum(angles, 90.0 - angles)))
+
+
+def side_px(corners_px: np.ndarray) -> float:
+    """A marker's mean side in pixels, from its four image corners (4, 2)."""
+    corners_px = np.asarray(corners_px, np.float64).reshape(4, 2)
+    return float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, 1, axis=0), axis=1)))
 
 
 def refine_with_depth(

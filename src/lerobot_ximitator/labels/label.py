@@ -8,15 +8,17 @@ Two estimators, chosen with ``--method``:
   pose (``--initial_poses``) or the first frame its marker is seen, and re-started from the marker
   wherever the track is lost (``--markers`` present). The poses are those of the mesh's frame.
 
-Frames without a pose are filled when the gap is at most ``--max_gap`` frames (:mod:`.trajectory`:
-interpolated on SE(3), or held at an episode's ends) and refused, with the frames listed, when longer;
-with ``--drop_refused=true`` the refused episodes are left out of the copy instead (LeRobot's
-``delete_episodes``; the report and the copy's ``meta/x_imitator.json`` list them).
-The labels go into a copy of the dataset through :func:`~lerobot_ximitator.data.object_pose.add_object_pose`
-(validated, and installed only once whole). Each run writes a report (``--report_dir``): per episode and
-object, every frame's source (measured, interpolated, held) and quality, the flagged frames with the
-reason, a plot, and, where the dataset already holds poses (a simulator recording), the labels' error
-against them.
+Frames without a pose are filled when the gap is at most ``--max_gap`` frames (:mod:`.trajectory`: interpolated
+on SE(3), or held at an episode's ends) and refused, with the frames listed, when longer; with
+``--drop_refused=true`` the refused episodes are left out of the copy instead (LeRobot's ``delete_episodes``;
+the report and the copy's ``meta/x_imitator.json`` list them). The labels go into a copy of the dataset
+through :func:`~lerobot_ximitator.data.object_pose.add_object_pose` (validated, installed only once whole).
+Each run writes a report (``--report_dir``): per episode and object, every frame's source (measured,
+interpolated, held) and quality, the flagged frames with the reason, a plot, and, where the dataset already
+holds poses (a simulator recording), the labels' error against them.
+
+Long on purpose: the command's config (every option documented), each method's set-up and the report are one
+flow from dataset to labelled copy; the estimators themselves live in their own modules.
 """
 
 from __future__ import annotations
@@ -86,9 +88,9 @@ class LabelPosesConfig:
             frame; episodes it lacks start where their marker is first seen.
         marker_depth: refine marker poses with the depth image registered to the colour image, where the
             dataset has one (:func:`~.markers.refine_with_depth`).
-        marker_corners: how ArUco refines a marker's corners: ``auto`` (``contour`` where the pose is
-            refined with depth and no marker edge lies along an image axis, else ``subpix``), ``contour``, ``subpix``, ``apriltag`` or ``none``
-            (:class:`~.markers.MarkerEstimator`).
+        marker_corners: how ArUco refines a marker's corners: ``auto`` (``contour`` where the pose is refined
+            with depth and no marker edge lies along an image axis, else ``subpix``), ``contour``, ``subpix``,
+            ``apriltag`` or ``none`` (:class:`~.markers.MarkerEstimator`).
         max_marker_step_m, max_marker_step_deg: ``marker``: a pose that moved more than this per frame
             since the last measured one is flagged (a misread marker); generous: a lifted block moves 4-5 cm
             per frame at Fetch's 25 Hz.
@@ -141,9 +143,7 @@ class LabelPosesConfig:
         if self.method not in METHODS:
             raise ValueError(f"--method must be one of {METHODS}, got {self.method!r}")
         if self.marker_corners not in ("auto", *CORNER_REFINEMENTS):
-            raise ValueError(
-                f"--marker_corners must be auto or one of {CORNER_REFINEMENTS}, got {self.marker_corners!r}"
-            )
+            raise ValueError(f"--marker_corners must be auto or one of {CORNER_REFINEMENTS}, got {self.marker_corners!r}")  # fmt: skip
         if self.max_gap < 0 or self.smooth_window < 1 or self.smooth_window % 2 == 0 or self.pixel_stride < 1:
             raise ValueError("need max_gap >= 0, an odd smooth_window >= 1 and pixel_stride >= 1")
 

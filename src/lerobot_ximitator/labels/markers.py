@@ -168,19 +168,18 @@ class MarkerEstimator:
 
     def _detect(self, grey: np.ndarray, with_depth: bool) -> tuple[list[np.ndarray], list[int]]:
         """The markers in one grey image: each one's four corners (4, 2) and its id."""
-        if self.corner_refinement != "auto":
-            corners, ids, _ = self._detectors[self.corner_refinement].detectMarkers(grey)
-            return list(corners), [] if ids is None else [int(i) for i in ids.reshape(-1)]
-        corners, ids, _ = self._detectors["subpix"].detectMarkers(grey)
+        name = self.corner_refinement
+        if name == "auto":
+            name = "contour" if with_depth else "subpix"
+        corners, ids, _ = self._detectors[name].detectMarkers(grey)
         corners, ids = list(corners), [] if ids is None else [int(i) for i in ids.reshape(-1)]
-        if with_depth and corners:
-            fitted, fitted_ids, _ = self._detectors["contour"].detectMarkers(grey)
-            by_id = (
-                {} if fitted_ids is None else dict(zip(fitted_ids.reshape(-1).tolist(), fitted, strict=True))
-            )
-            for k, marker_id in enumerate(ids):
-                if marker_id in by_id and edge_axis_deg(by_id[marker_id]) >= self.contour_axis_deg:
-                    corners[k] = by_id[marker_id]
+        snapped = [k for k, c in enumerate(corners) if edge_axis_deg(c) < self.contour_axis_deg]
+        if self.corner_refinement == "auto" and name == "contour" and snapped:
+            # ArUco finds the same squares whatever the refinement: subpix's corners for the snapped ones
+            fine, fine_ids, _ = self._detectors["subpix"].detectMarkers(grey)
+            by_id = {} if fine_ids is None else dict(zip(fine_ids.reshape(-1).tolist(), fine, strict=True))
+            for k in snapped:
+                corners[k] = by_id.get(ids[k], corners[k])
         return corners, ids
 
     def estimate(

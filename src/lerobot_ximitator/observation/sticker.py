@@ -74,13 +74,12 @@ def draw_sticker(
             plane by more than this (the face under the sticker is at the plane itself).
         supersample: each pixel's value is the mean of ``supersample`` x ``supersample`` samples over its
             area, as a camera's pixel integrates the light on it. With one sample per pixel (1) the
-            marker's edges snap to the pixel grid: on a 17-pixel marker that alone turns its corners'
-            in-plane angle by 1-3 degrees (``benchmarks/probes/probe_sticker_aliasing.py``).
+            marker's edges snap to the pixel grid, and a small marker is found less often: 48 of 60
+            against 57 of 60 at 12 pixels across (``benchmarks/probes/marker_corners.txt``).
 
     Returns:
         (the image with the sticker, how many pixels show it).
     """
-
     h, w = rgb.shape[:2]
     cam_from_marker = np.linalg.inv(np.asarray(camera_to_world, np.float64)) @ np.asarray(marker_to_world)
     r, t = cam_from_marker[:3, :3], cam_from_marker[:3, 3]

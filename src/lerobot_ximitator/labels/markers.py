@@ -173,8 +173,10 @@ class MarkerEstimator:
             name = "contour" if with_depth else "subpix"
         corners, ids, _ = self._detectors[name].detectMarkers(grey)
         corners, ids = list(corners), [] if ids is None else [int(i) for i in ids.reshape(-1)]
+        if self.corner_refinement != "auto" or name != "contour":
+            return corners, ids
         snapped = [k for k, c in enumerate(corners) if edge_axis_deg(c) < self.contour_axis_deg]
-        if self.corner_refinement == "auto" and name == "contour" and snapped:
+        if snapped:
             # ArUco finds the same squares whatever the refinement: subpix's corners for the snapped ones
             fine, fine_ids, _ = self._detectors["subpix"].detectMarkers(grey)
             by_id = {} if fine_ids is None else dict(zip(fine_ids.reshape(-1).tolist(), fine, strict=True))

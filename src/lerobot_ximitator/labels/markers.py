@@ -134,8 +134,8 @@ class MarkerEstimator:
         contour_axis_deg: ``auto`` keeps ``subpix`` corners for a marker with an edge within this angle of
             an image axis: ``contour`` fits its lines to the edge's pixel coordinates, so such a line
             snaps to a pixel column or row. On MetaWorld's door (upright, its marker's sides vertical in
-            corner2's image) ``contour`` gave 1.3 degrees median against ``subpix``'s 0.5, which the door's
-            lever from marker to hinge made 5.1 mm against 1.9 (``docs/labels.md``).
+            corner2's image) ``contour`` gave 1.3 degrees median against ``subpix``'s 0.5, which the 0.185 m
+            from the marker to the door's origin made 5.1 mm against 1.9 (``docs/labels.md``).
     """
 
     def __init__(

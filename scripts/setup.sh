@@ -35,8 +35,12 @@ if ! .venv/bin/python -c "import lerobot_ximitator, pytest" >/dev/null 2>&1 \
    || [ pyproject.toml -nt .venv/.installed ]; then
   echo "[setup] installing lerobot_policy_ximitator and its dependencies (LeRobot 0.6.1, torch 2.11: several GB on first run)"
   # uv resolves to the same versions as pip (checked: identical freeze) and installs the ~7 GB in about
-  # 40 s where pip takes about 200 s here; pip stays the fallback if uv cannot be installed or fails
-  if .venv/bin/pip install -q uv && .venv/bin/uv pip install -q --python .venv/bin/python -e ".[dev]"; then
+  # 40 s where pip takes about 200 s here; pip stays the fallback if uv cannot be installed or fails.
+  # --compile-bytecode writes the .pyc files as pip does: uv leaves them out by default, and where
+  # PYTHONDONTWRITEBYTECODE is set (as on these machines) Python never writes them either, so every
+  # process then compiles torch and LeRobot from source: `import lerobot.scripts.lerobot_train` took
+  # 20 s instead of 10 (benchmarks/results/test_suite_time.txt)
+  if .venv/bin/pip install -q uv && .venv/bin/uv pip install -q --compile-bytecode --python .venv/bin/python -e ".[dev]"; then
     :
   else
     echo "[setup] uv failed; installing with pip"

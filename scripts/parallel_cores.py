@@ -42,12 +42,17 @@ def main() -> None:
         print(f"1.00 {_cpu_name()}")
         return
     _busy(300_000)  # warm up
-    alone = min(_busy() for _ in range(2))
+    alone = min(_busy() for _ in range(3))
     with mp.get_context("fork").Pool(n) as pool:
-        pool.map(_busy, [300_000] * n)  # the pool's processes are up before the timed run
-        start = time.perf_counter()
-        pool.map(_busy, [3_000_000] * n, chunksize=1)
-        together = time.perf_counter() - start
+        pool.map(_busy, [300_000] * n)  # the pool's processes are up before the timed runs
+        # the best of three: a moment's disturbance (another job's burst, the page cache flushing after
+        # an install) only ever slows a run, and one such run had made an idle 2-core machine read 1.43
+        # and the suite take one worker (2.20 in the next run: benchmarks/results/test_suite_time.txt)
+        together = float("inf")
+        for _ in range(3):
+            start = time.perf_counter()
+            pool.map(_busy, [3_000_000] * n, chunksize=1)
+            together = min(together, time.perf_counter() - start)
     print(f"{n * alone / together:.2f} {_cpu_name()}")
 
 

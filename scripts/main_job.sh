@@ -53,6 +53,17 @@ ENV_OBS_ARGS=("${OBS_ARGS[@]/--obs./--env.obs.}")
 bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 MUJOCO_GL=egl
 BIN=.venv/bin
+# torch's threads: one per core that is free now (OMP_NUM_THREADS=N to choose). torch takes every core,
+# and where another job holds one of them each of a training step's many small parallel regions waits
+# for the thread that shares its core: beside one single-thread training, a 2-thread x_dp3 step took
+# 15.7 s, a 1-thread one 0.92 s (benchmarks/results/threads_beside_a_job.txt)
+if [ -z "${OMP_NUM_THREADS:-}" ]; then
+  cores=$(nproc)
+  read -r free _ < <($BIN/python scripts/parallel_cores.py "$cores")
+  OMP_NUM_THREADS=$(awk -v p="$free" -v c="$cores" 'BEGIN { w = int(p + 0.5); if (w > c) w = c; if (w < 1) w = 1; print w }')
+  export OMP_NUM_THREADS
+  echo "[main_job] torch on $OMP_NUM_THREADS thread(s): $cores cores, of which $free run in parallel now"
+fi
 start=$(date +%s)
 mkdir -p "$OUT"
 

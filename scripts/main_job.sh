@@ -59,8 +59,7 @@ BIN=.venv/bin
 # 15.7 s, a 1-thread one 0.92 s (benchmarks/results/threads_beside_a_job.txt)
 if [ -z "${OMP_NUM_THREADS:-}" ]; then
   cores=$(nproc)
-  read -r free _ < <($BIN/python scripts/parallel_cores.py "$cores")
-  OMP_NUM_THREADS=$(awk -v p="$free" -v c="$cores" 'BEGIN { w = int(p + 0.5); if (w > c) w = c; if (w < 1) w = 1; print w }')
+  read -r free OMP_NUM_THREADS _ < <($BIN/python scripts/parallel_cores.py "$cores")
   export OMP_NUM_THREADS
   echo "[main_job] torch on $OMP_NUM_THREADS thread(s): $cores cores, of which $free run in parallel now"
 fi

@@ -1,4 +1,5 @@
-"""How many of this machine's cores really run at once: prints one number (a float) and the CPU's name.
+"""How many of this machine's cores really run at once: prints that number (a float), the whole number
+of workers or threads it makes (rounded, between 1 and ``n``) and the CPU's name.
 
 ``nproc`` counts the cores a process may be scheduled on, not the ones it gets: a machine whose two
 virtual cores share one physical core, or whose container has a CPU quota of one core, answers 2 and
@@ -6,7 +7,7 @@ then runs two busy processes at half speed each. ``scripts/test.sh`` sizes its p
 measurement: the same fixed busy loop, timed alone and then in ``n`` processes at once; the effective
 core count is ``n * alone / together`` (about ``n`` when the cores are real, about 1 when they are not).
 
-    python scripts/parallel_cores.py 2   # -> "1.97 AMD EPYC"
+    python scripts/parallel_cores.py 2   # -> "1.97 2 AMD EPYC"
 """
 
 from __future__ import annotations
@@ -36,10 +37,15 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def whole(parallel: float, n: int) -> int:
+    """The worker (or thread) count for ``parallel`` cores running at once: rounded, within [1, n]."""
+    return min(n, max(1, int(parallel + 0.5)))
+
+
 def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else mp.cpu_count()
     if n <= 1:
-        print(f"1.00 {_cpu_name()}")
+        print(f"1.00 1 {_cpu_name()}")
         return
     _busy(300_000)  # warm up
     alone = min(_busy() for _ in range(3))
@@ -53,7 +59,8 @@ def main() -> None:
             start = time.perf_counter()
             pool.map(_busy, [3_000_000] * n, chunksize=1)
             together = min(together, time.perf_counter() - start)
-    print(f"{n * alone / together:.2f} {_cpu_name()}")
+    parallel = n * alone / together
+    print(f"{parallel:.2f} {whole(parallel, n)} {_cpu_name()}")
 
 
 if __name__ == "__main__":

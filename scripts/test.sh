@@ -17,8 +17,7 @@ export HF_HUB_OFFLINE=1 MUJOCO_GL=egl OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 cores=$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc)
 # and a core nproc counts may not run in parallel (two virtual cores on one physical one, a container's
 # CPU quota): one worker per core that does, measured with a busy loop (scripts/parallel_cores.py)
-read -r parallel cpu < <(.venv/bin/python scripts/parallel_cores.py "$cores")
-measured=$(awk -v p="$parallel" -v c="$cores" 'BEGIN { w = int(p + 0.5); if (w > c) w = c; if (w < 1) w = 1; print w }')
+read -r parallel measured cpu < <(.venv/bin/python scripts/parallel_cores.py "$cores")
 workers=${TEST_WORKERS:-$((measured < 4 ? measured : 4))}
 # the whole suite unless the arguments name test files or folders (bash scripts/test.sh tests/test_pose.py)
 targets=(tests)

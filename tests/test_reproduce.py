@@ -1,10 +1,12 @@
 """lerobot-ximitator-reproduce: the protocols parse, the smoke protocol runs end to end, re-runs skip
-finished cells and redo an interrupted one, and the tables aggregate over seeds."""
+finished cells, resume an interrupted one from its last checkpoint (or redo it without one), and the
+tables aggregate over seeds."""
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -142,3 +144,53 @@ def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path
     assert "recording" not in stdout  # the demos are kept
     assert (cell / "result.json").is_file() and not (cell / "train" / "half_written").exists()
     assert (out / "cells" / "reach-v3" / "dp3" / "seed0" / "result.json").stat().st_mtime == done_dp3
+
+
+@pytest.mark.slow
+def test_a_cell_killed_after_a_checkpoint_resumes_its_training_and_redoes_its_evaluation(
+    tmp_path, monkeypatch, capsys
+):
+    smoke = json.loads((PROTOCOLS_DIR / "smoke.json").read_text())
+    protocol = tmp_path / "resume.json"  # the smoke protocol's x_dp3 cell, 4 steps, a checkpoint every 2
+    protocol.write_text(json.dumps({**smoke, "variants": smoke["variants"][:1], "steps": 4, "checkpoint_every": 2,
+                                    "oracle_variants": [], "compare": []}))  # fmt: skip
+    out = tmp_path / "out"
+    cell = out / "cells" / "reach-v3" / "x_dp3" / "seed0"
+    checkpoints = cell / "train" / "checkpoints"
+
+    def killed_after_step_2(runner: Runner, args: list[str], log: Path) -> None:
+        """The first training as a SIGKILL at step 3 leaves it (tests/test_faults.py): checkpoint 2
+        written, ``last`` pointing at it, no later one, the command failed."""
+        _served_run(runner, args, log)
+        if Path(args[0]).name == "lerobot-train" and "--resume=true" not in args:
+            shutil.rmtree(checkpoints / "000004")
+            (checkpoints / "last").unlink()
+            (checkpoints / "last").symlink_to("000002")
+            raise RuntimeError("lerobot-train failed (exit -9)")
+
+    monkeypatch.setattr(Runner, "_run", killed_after_step_2)
+    with pytest.raises(RuntimeError, match="exit -9"):
+        main([f"--protocol={protocol}", f"--output_dir={out}"])
+    assert not (cell / "result.json").exists()
+
+    monkeypatch.setattr(Runner, "_run", _served_run)
+    capsys.readouterr()
+    main([f"--protocol={protocol}", f"--output_dir={out}"])
+    stdout = capsys.readouterr().out
+    assert "resuming x_dp3's training from step 2 of 4" in stdout and "training x_dp3 for" not in stdout
+    result = json.loads((cell / "result.json").read_text())
+    assert result["resumed_from_steps"] == [2] and len(result["successes"]) == 2
+    assert (cell / "train_resumed_from_2.log").is_file()
+    # the resumed run went on to the protocol's last step; the intermediate checkpoint is gone
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["000004", "last"]
+    step = json.loads((checkpoints / "last" / "training_state" / "training_step.json").read_text())
+    assert step["step"] == 4
+
+    # killed while evaluating: the training is kept, the evaluation runs again from its first episode
+    (cell / "result.json").unlink()
+    (cell / "eval" / "eval_info.json").write_text("{half written")
+    capsys.readouterr()
+    main([f"--protocol={protocol}", f"--output_dir={out}"])
+    stdout = capsys.readouterr().out
+    assert "evaluating 2 episodes" in stdout and "training" not in stdout
+    assert json.loads((cell / "result.json").read_text())["successes"] == result["successes"]

@@ -15,8 +15,10 @@ batch size, evaluation episodes, device. For every (task, variant, seed) cell th
    action head use the pose channel at all?),
 
 and writes ``<cell>/result.json`` last, atomically (with each episode's success, so that variants can be
-compared episode by episode): a cell with it is done and skipped on a re-run;
-a cell without it (interrupted) is cleared and run again. ``--jobs`` runs cells in parallel. At the
+compared episode by episode): a cell with it is done and skipped on a re-run. A cell without it was
+interrupted: its training resumes from its last checkpoint (``lerobot-train --resume=true``; training
+checkpoints every ``checkpoint_every`` steps, and the result lists the steps it resumed from), or, with
+no checkpoint yet, the cell is cleared and run again; its evaluations always run again. ``--jobs`` runs cells in parallel. At the
 end (and after every cell) it writes ``results.csv`` (one row per cell), ``results.md`` (mean +- std
 per task and variant over seeds, beside the paper's numbers where the protocol gives them) and
 ``results.png`` (bars with the std as error bars). With ``compare`` pairs, ``results.md`` also gives per task
@@ -45,6 +47,13 @@ from pathlib import Path
 
 import draccus
 import numpy as np
+from lerobot.common.train_utils import load_training_step
+from lerobot.utils.constants import (
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    PRETRAINED_MODEL_DIR,
+    TRAINING_STATE_DIR,
+)
 
 from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
 
@@ -110,6 +119,10 @@ class ReproduceConfig:
         compare: pairs ``[a, b]`` of variant names whose paired difference ``a - b`` results.md reports.
         output_dir: where data, cells and results go.
         jobs: cells run in parallel (one machine; on a GPU several small trainings share it).
+        checkpoint_every: training saves a checkpoint every this many steps (and after the last), so an
+            interrupted cell resumes from its last one instead of starting again; once a cell's training
+            is done only its final checkpoint is kept. 0: the final checkpoint only. Checkpoints draw no
+            random numbers: the training is the same either way.
         record_only: record the demos of every (task, seed) into ``output_dir/data`` and stop (to
             record on one machine and train on another: scripts/gpu_slice.sh).
         protocol: (command line) a protocol name under ``configs/protocols/`` or a JSON file path; its
@@ -136,6 +149,7 @@ class ReproduceConfig:
     compare: list[list[str]] = field(default_factory=list)
     output_dir: str | None = None
     jobs: int = 1
+    checkpoint_every: int = 500
     record_only: bool = False
     protocol: str | None = None
 
@@ -165,6 +179,10 @@ class ReproduceConfig:
             )
         if self.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.checkpoint_every < 0:
+            raise ValueError(
+                f"--checkpoint_every must be >= 0 (0: the final checkpoint only), got {self.checkpoint_every}"
+            )
         from lerobot_ximitator.envs.families import env_family
 
         family = env_family(self.env)
@@ -172,6 +190,34 @@ class ReproduceConfig:
             family.make_expert(task)  # and a task without a scripted expert (Adroit hammer) too
         if self.output_dir is None:
             self.output_dir = f"outputs/reproduce/{self.name}"
+
+
+def _write_json(path: Path, content: dict) -> None:
+    """Atomically: a kill leaves the old file or the new one, never half of one."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(content, indent=2))
+    tmp.replace(path)
+
+
+def _checkpoint_step(train: Path) -> int | None:
+    """The step of ``train``'s last complete checkpoint, or None without one.
+
+    ``lerobot-train`` points ``checkpoints/last`` at a checkpoint only once it is written in full, so a
+    run killed while writing one leaves ``last`` at the one before."""
+    last = train / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
+    try:
+        return load_training_step(last / TRAINING_STATE_DIR)
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _keep_only_the_last_checkpoint(train: Path) -> None:
+    """Delete a finished training's intermediate checkpoints (``last`` and the one it points to stay)."""
+    checkpoints = train / CHECKPOINTS_DIR
+    final = (checkpoints / LAST_CHECKPOINT_LINK).resolve()
+    for step_dir in checkpoints.iterdir():
+        if step_dir.name != LAST_CHECKPOINT_LINK and step_dir.resolve() != final:
+            shutil.rmtree(step_dir)
 
 
 @dataclass(frozen=True)
@@ -279,18 +325,45 @@ class Runner:
         done = cell_dir / "result.json"
         if done.is_file():
             return json.loads(done.read_text())
-        if cell_dir.exists():  # an interrupted cell: start it again from nothing
-            shutil.rmtree(cell_dir)
         start, commit = time.time(), git_commit()
-        data = self.dataset(cell.task, cell.seed)
-        self.say(cell, f"training {cell.variant.policy_type} for {cfg.steps} steps")
         train = cell_dir / "train"
-        self._run([tool("lerobot-train"), f"--policy.type={cell.variant.policy_type}",
-                   f"--dataset.repo_id=local/{cell.task}_seed{cell.seed}", f"--dataset.root={data}",
-                   f"--output_dir={train}", f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}",
-                   f"--save_freq={cfg.steps}", f"--seed={cell.seed}", "--num_workers=0", f"--policy.device={cfg.device}",
-                   "--policy.push_to_hub=false", "--wandb.enable=false", *cfg.train_args, *cell.variant.args],
-                  cell_dir / "train.log")  # fmt: skip
+        reached = _checkpoint_step(train)
+        started = cell_dir / "started.json"  # the commit the cell's training began at, and its resumes
+        if reached is None or not started.is_file():  # new, or interrupted before its first checkpoint
+            if cell_dir.exists():
+                shutil.rmtree(cell_dir)
+            cell_dir.mkdir(parents=True)
+            _write_json(started, {"commit": commit, "resumed_from_steps": []})
+            reached = None
+        provenance = json.loads(started.read_text())
+        for stale in ("eval", "oracle"):  # an interrupted evaluation runs again from its first episode
+            shutil.rmtree(cell_dir / stale, ignore_errors=True)
+        data = self.dataset(cell.task, cell.seed)
+        if reached is None:
+            # absolute paths in the run's train_config.json: its resume may start from another directory
+            train, data = train.resolve(), data.resolve()
+            self.say(cell, f"training {cell.variant.policy_type} for {cfg.steps} steps")
+            self._run([tool("lerobot-train"), f"--policy.type={cell.variant.policy_type}",
+                       f"--dataset.repo_id=local/{cell.task}_seed{cell.seed}", f"--dataset.root={data}",
+                       f"--output_dir={train}", f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}",
+                       f"--save_freq={cfg.checkpoint_every or cfg.steps}", f"--seed={cell.seed}", "--num_workers=0",
+                       f"--policy.device={cfg.device}", "--policy.push_to_hub=false", "--wandb.enable=false",
+                       *cfg.train_args, *cell.variant.args],
+                      cell_dir / "train.log")  # fmt: skip
+        elif reached < cfg.steps:
+            self.say(
+                cell, f"resuming {cell.variant.policy_type}'s training from step {reached} of {cfg.steps}"
+            )
+            provenance["resumed_from_steps"].append(reached)
+            if commit != provenance["commit"]:
+                provenance.setdefault("resumed_at_commits", []).append(commit)
+            _write_json(started, provenance)
+            config = (
+                train / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR / "train_config.json"
+            )
+            self._run([tool("lerobot-train"), "--resume=true", f"--config_path={config}", f"--steps={cfg.steps}"],
+                      cell_dir / f"train_resumed_from_{reached}.log")  # fmt: skip
+        _keep_only_the_last_checkpoint(train)
         self.say(cell, f"evaluating {cfg.eval_episodes} episodes")
         evaluation = cell_dir / "eval"
         env_obs = [a.replace("--obs.", "--env.obs.", 1) for a in cfg.obs_args]
@@ -311,8 +384,9 @@ class Runner:
             "seed": cell.seed,
             "success": overall["pc_success"] / 100,
             "episodes": overall["n_episodes"],
-            "wall_s": round(time.time() - start, 1),
-            "commit": commit,
+            "wall_s": round(time.time() - start, 1),  # of this run's part: since its resume, if it resumed
+            "commit": provenance["commit"],
+            **{k: v for k, v in provenance.items() if k != "commit" and v},
             "successes": successes,  # episode e was reset with env seed eval_seed + e
         }
         if cell.variant.name in cfg.oracle_variants:
@@ -326,9 +400,7 @@ class Runner:
             episodes = json.loads((oracle / "pose_errors.json").read_text())["episodes"]
             result["oracle_successes"] = [int(bool(e["success"])) for e in episodes]
             result["oracle_success"] = float(np.mean(result["oracle_successes"]))
-        tmp = done.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        tmp.replace(done)  # the cell's done marker, written last and atomically
+        _write_json(done, result)  # the cell's done marker, written last
         return result
 
     def _finish(self, cell: Cell) -> dict:

@@ -29,6 +29,9 @@ interval over seeds and episodes (:mod:`lerobot_ximitator.stats`)::
     lerobot-ximitator-reproduce --protocol=cpu_metaworld --jobs=1   # about two hours on 2 CPU cores
     lerobot-ximitator-reproduce --protocol=configs/protocols/paper_metaworld.json --device=cuda --jobs=4
     lerobot-ximitator-reproduce --protocol=n_sweep --steps=500      # any field can be overridden
+
+Long on purpose: the protocol's config (every field documented) and the runner's stages, with their
+resume rules, read together; the tables and the chart are in :mod:`.reproduce_report`.
 """
 
 from __future__ import annotations

@@ -124,8 +124,9 @@ class ReproduceConfig:
         jobs: cells run in parallel (one machine; on a GPU several small trainings share it).
         checkpoint_every: training saves a checkpoint every this many steps (and after the last), so an
             interrupted cell resumes from its last one instead of starting again; once a cell's training
-            is done only its final checkpoint is kept. 0: the final checkpoint only. Checkpoints draw no
-            random numbers: the training is the same either way.
+            is done only its final checkpoint is kept. 0: the final checkpoint only. Saving draws no
+            random numbers, so an uninterrupted cell trains the same either way; a resumed one draws
+            other noise after its resume (as every ``lerobot-train --resume=true``: docs/upstream.md).
         record_only: record the demos of every (task, seed) into ``output_dir/data`` and stop (to
             record on one machine and train on another: scripts/gpu_slice.sh).
         protocol: (command line) a protocol name under ``configs/protocols/`` or a JSON file path; its

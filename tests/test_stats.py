@@ -17,8 +17,9 @@ def test_mean_interval_is_the_student_t_interval_over_seeds():
     half = scipy_stats.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
     assert got.mean == pytest.approx(0.3) and got.n == 5
     assert (got.low, got.high) == pytest.approx((0.3 - half, 0.3 + half))
-    one = mean_interval(np.array([0.4]))
-    assert (one.low, one.mean, one.high) == (0.4, 0.4, 0.4)
+    one = mean_interval(np.array([0.4]))  # one seed: no interval, said so (not a zero-width one)
+    assert one.mean == 0.4 and np.isnan(one.low) and np.isnan(one.high)
+    assert one.format() == "40.0 (n=1: no interval)" and got.format().endswith("(n=5)")
 
 
 def test_wilson_interval_of_a_known_case():

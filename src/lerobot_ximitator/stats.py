@@ -33,13 +33,18 @@ class Interval:
     n: int
 
     def format(self, scale: float = 100.0, digits: int = 1) -> str:
-        """E.g. ``"42.0 [35.1, 48.9] (n=5)"`` (scaled to percent by default)."""
+        """E.g. ``"42.0 [35.1, 48.9] (n=5)"`` (scaled to percent by default); ``"44.0 (n=1: no
+        interval)"`` where there is none (one seed)."""
         f = f"{{:.{digits}f}}"
+        if np.isnan(self.low) or np.isnan(self.high):
+            return f"{f.format(scale * self.mean)} (n={self.n}: no interval)"
         return f"{f.format(scale * self.mean)} [{f.format(scale * self.low)}, {f.format(scale * self.high)}] (n={self.n})"
 
 
 def mean_interval(per_seed: np.ndarray, level: float = 0.95) -> Interval:
-    """Mean of per-seed values (S,) with a Student-t interval over seeds (zero width for one seed)."""
+    """Mean of per-seed values (S,) with a Student-t interval over seeds (NaN bounds for one seed: a
+    single seed says nothing about the seed-to-seed spread, and a zero-width interval would read as
+    certainty)."""
     from scipy import stats
 
     x = np.asarray(per_seed, dtype=np.float64)
@@ -48,7 +53,7 @@ def mean_interval(per_seed: np.ndarray, level: float = 0.95) -> Interval:
         raise ValueError("mean_interval needs at least one seed")
     mean = float(x.mean())
     if n == 1:
-        return Interval(mean, mean, mean, 1)
+        return Interval(mean, float("nan"), float("nan"), 1)
     half = float(stats.t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
     return Interval(mean, mean - half, mean + half, n)
 

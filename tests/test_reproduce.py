@@ -65,7 +65,8 @@ def test_the_table_is_mean_and_std_over_seeds_with_the_papers_number():
     # reach: 60 +- 10; push: 20 +- 10; average: seed means 30 and 50 -> 40 +- 10
     assert x_row == "| x | 60.0 +- 10.0 (n=2) | 20.0 +- 10.0 (n=2) | 40.0 +- 10.0 (n=2) | 62.1 |"
     y_row = next(line for line in table.splitlines() if line.startswith("| y |"))
-    assert y_row == "| y | 20.0 +- 0.0 (n=1) | - | 20.0 +- 0.0 (n=1) | - |"
+    # y's seed 0 has reach-v3 only: no average (it would read as reach-v3's number)
+    assert y_row == "| y | 20.0 +- 0.0 (n=1) | - | - | - |"
     assert "5 of 8 cells done" in table
 
 

@@ -41,23 +41,26 @@ def write_csv(rows: list[dict], path: Path) -> None:
     tmp.replace(path)
 
 
-def _stats(rows: list[dict], task: str | None, variant: str) -> tuple[float, float, int] | None:
+def _stats(rows: list[dict], task: str | None, variant: str, n_tasks: int) -> tuple[float, float, int] | None:
     """Mean and std (over seeds) of the success in %, and the number of seeds; None if no cell is done.
 
-    Over tasks (task None): each seed's mean over the tasks first, then mean and std over seeds.
+    Over the protocol's ``n_tasks`` tasks (task None): each seed's mean over the tasks first, then mean and std over seeds; only
+    seeds with every task done count (a seed with one task's cell alone would make the average that
+    task's number).
     """
     picked = [r for r in rows if r["variant"] == variant and (task is None or r["task"] == task)]
-    if not picked:
-        return None
     by_seed: dict[int, list[float]] = {}
     for r in picked:
         by_seed.setdefault(r["seed"], []).append(100 * r["success"])
-    per_seed = [float(np.mean(v)) for v in by_seed.values()]
+    per_seed = [float(np.mean(v)) for v in by_seed.values() if task is not None or len(v) == n_tasks]
+    if not per_seed:
+        return None
     return float(np.mean(per_seed)), float(np.std(per_seed)), len(per_seed)
 
 
 def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
-    """Success (%) as mean +- std over seeds, per task and variant, an average column, the paper's number."""
+    """Success (%) as mean +- std over seeds, per task and variant, an average column (over the seeds with
+    every task done), the paper's number."""
     head = ["variant", *cfg.tasks, "average", "paper"]
     lines = [
         f"# {cfg.name}: success rate (%), mean +- std over seeds",
@@ -66,7 +69,8 @@ def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
         f"{cfg.steps} training steps at batch {cfg.batch_size}, {cfg.eval_episodes} evaluation episodes per cell "
         f"(env seeds from {cfg.eval_seed}), seeds {cfg.seeds}. The std is over training seeds (n in brackets); with "
         f"{cfg.eval_episodes} episodes a success rate p alone has a binomial std of about "
-        f"sqrt(p(1-p)/{cfg.eval_episodes}) ({100 * math.sqrt(0.25 / cfg.eval_episodes):.0f} points at p = 0.5).",
+        f"sqrt(p(1-p)/{cfg.eval_episodes}) ({100 * math.sqrt(0.25 / cfg.eval_episodes):.0f} points at p = 0.5). "
+        "The average is over the seeds with every task done.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
@@ -74,7 +78,7 @@ def markdown_table(rows: list[dict], cfg: ReproduceConfig) -> str:
     for v in cfg.variants:
         cells = []
         for task in [*cfg.tasks, None]:
-            s = _stats(rows, task, v.name)
+            s = _stats(rows, task, v.name, len(cfg.tasks))
             cells.append("-" if s is None else f"{s[0]:.1f} +- {s[1]:.1f} (n={s[2]})")
         paper = "-" if v.paper is None else f"{v.paper:.1f}"
         lines.append("| " + " | ".join([v.name, *cells, paper]) + " |")
@@ -137,7 +141,7 @@ def bar_chart(rows: list[dict], cfg: ReproduceConfig, path: Path) -> None:
     width = 0.8 / len(cfg.variants)
     fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.8))
     for i, v in enumerate(cfg.variants):
-        stats = [_stats(rows, None if g == "average" else g, v.name) for g in groups]
+        stats = [_stats(rows, None if g == "average" else g, v.name, len(cfg.tasks)) for g in groups]
         means = [s[0] if s else 0.0 for s in stats]
         stds = [s[1] if s else 0.0 for s in stats]
         ax.bar(np.arange(len(groups)) + (i - (len(cfg.variants) - 1) / 2) * width, means, width, yerr=stds,

@@ -124,6 +124,11 @@ def test_the_smoke_protocol_runs_resumes_and_redoes_an_interrupted_cell(tmp_path
         assert len(result["successes"]) == 2 and set(result["successes"]) <= {0, 1}
         assert result["success"] == sum(result["successes"]) / 2
         assert ("oracle_successes" in result) == (variant == "x_dp3")  # oracle_variants: x_dp3 only
+        if variant == "x_dp3":
+            assert (
+                result["oracle_pose_error"]["translation_cm"] > 0
+                and result["oracle_pose_error"]["rotation_deg"] > 0
+            )
     assert len(result["successes"]) == 2
     oracle = json.loads(
         (out / "cells" / "reach-v3" / "x_dp3" / "seed0" / "oracle" / "pose_errors.json").read_text()

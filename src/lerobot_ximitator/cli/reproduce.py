@@ -401,9 +401,14 @@ class Runner:
                        f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
                        f"--seed={cfg.eval_seed}", "--oracle=gt", f"--output_dir={oracle}", *cfg.eval_args],
                       cell_dir / "oracle.log")  # fmt: skip
-            episodes = json.loads((oracle / "pose_errors.json").read_text())["episodes"]
-            result["oracle_successes"] = [int(bool(e["success"])) for e in episodes]
+            report = json.loads((oracle / "pose_errors.json").read_text())
+            result["oracle_successes"] = [int(bool(e["success"])) for e in report["episodes"]]
             result["oracle_success"] = float(np.mean(result["oracle_successes"]))
+            # the pose head's own predictions against the simulator's poses, on those episodes
+            result["oracle_pose_error"] = {
+                "translation_cm": report["summary"]["mean_translation_error_cm"],
+                "rotation_deg": report["summary"]["mean_rotation_error_deg"],
+            }
         _write_json(done, result)  # the cell's done marker, written last
         return result
 

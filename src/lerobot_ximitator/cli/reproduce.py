@@ -59,6 +59,7 @@ from lerobot.utils.constants import (
 )
 
 from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
+from lerobot_ximitator.data.writer import write_json_atomic
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # src/lerobot_ximitator/cli/reproduce.py -> the repository
 PROTOCOLS_DIR = REPO_ROOT / "configs" / "protocols"
@@ -196,13 +197,6 @@ class ReproduceConfig:
             self.output_dir = f"outputs/reproduce/{self.name}"
 
 
-def _write_json(path: Path, content: dict) -> None:
-    """Atomically: a kill leaves the old file or the new one, never half of one."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(content, indent=2))
-    tmp.replace(path)
-
-
 def _checkpoint_step(train: Path) -> int | None:
     """The step of ``train``'s last complete checkpoint, or None without one.
 
@@ -337,7 +331,7 @@ class Runner:
             if cell_dir.exists():
                 shutil.rmtree(cell_dir)
             cell_dir.mkdir(parents=True)
-            _write_json(started, {"commit": commit, "resumed_from_steps": []})
+            write_json_atomic(started, {"commit": commit, "resumed_from_steps": []})
             reached = None
         provenance = json.loads(started.read_text())
         for stale in ("eval", "oracle"):  # an interrupted evaluation runs again from its first episode
@@ -361,7 +355,7 @@ class Runner:
             provenance["resumed_from_steps"].append(reached)
             if commit != provenance["commit"]:
                 provenance.setdefault("resumed_at_commits", []).append(commit)
-            _write_json(started, provenance)
+            write_json_atomic(started, provenance)
             config = (
                 train / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR / "train_config.json"
             )
@@ -409,7 +403,7 @@ class Runner:
                 "translation_cm": report["summary"]["mean_translation_error_cm"],
                 "rotation_deg": report["summary"]["mean_rotation_error_deg"],
             }
-        _write_json(done, result)  # the cell's done marker, written last
+        write_json_atomic(done, result)  # the cell's done marker, written last
         return result
 
     def _finish(self, cell: Cell) -> dict:

@@ -78,6 +78,28 @@ def test_cells_run_seed_major_so_a_partial_run_leaves_paired_seeds(tmp_path):
     assert order == [(0, "a"), (0, "b"), (1, "a"), (1, "b")]
 
 
+def test_a_resumed_protocol_records_only_the_demos_its_remaining_cells_need(tmp_path, monkeypatch):
+    cfg = ReproduceConfig(tasks=["door-open-v3", "reach-v3"], seeds=[0, 1],
+                          variants=[VariantSpec("a", "x_dp3"), VariantSpec("b", "dp3")],
+                          output_dir=str(tmp_path))  # fmt: skip
+    runner = Runner(cfg)
+    for cell in runner.cells:  # every door-open cell done; reach-v3 seed 1 has one of its two
+        if cell.task == "door-open-v3" or (cell.seed == 1 and cell.variant.name == "a"):
+            cell.directory(runner.out).mkdir(parents=True)
+            (cell.directory(runner.out) / "result.json").write_text("{}")
+    assert runner.datasets_needed() == [("reach-v3", 0), ("reach-v3", 1)]
+    recorded = []
+    monkeypatch.setattr(Runner, "dataset", lambda self, task, seed: recorded.append((task, seed)))
+    monkeypatch.setattr(Runner, "_finish", lambda self, cell: {})
+    monkeypatch.setattr(Runner, "write_results", lambda self: None)
+    runner.run()
+    assert recorded == [("reach-v3", 0), ("reach-v3", 1)]
+    cfg.record_only = True  # recording a protocol's demos means all of them
+    recorded.clear()
+    Runner(cfg).run()
+    assert recorded == [(t, s) for t in cfg.tasks for s in cfg.seeds]
+
+
 def test_unknown_env_or_task_is_a_clear_error():
     with pytest.raises(ValueError, match="not supported by x_metaworld"):
         ReproduceConfig(tasks=["push"], variants=[VariantSpec("x", "x_dp3")])

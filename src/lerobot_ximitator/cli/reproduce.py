@@ -5,7 +5,8 @@ tasks, variants (a policy type plus its options, e.g. ``x_dp3`` with
 ``--policy.interaction.mode=sep_aux``) and seeds, and the budget: demos per task, training steps,
 batch size, evaluation episodes, device. For every (task, variant, seed) cell the runner
 
-1. records the demos once per (task, seed) (``lerobot-ximitator-record --seed=<seed>``),
+1. records the demos once per (task, seed) (``lerobot-ximitator-record --seed=<seed>``; a resumed run
+   records only those that an unfinished cell needs),
 2. trains with the stock ``lerobot-train --policy.type=... --seed=<seed>``,
 3. evaluates with the stock ``lerobot-eval --env.type=x_metaworld`` (or ``x_fetch``) (the same env seeds for every
    variant and seed: ``eval_seed``),
@@ -414,6 +415,19 @@ class Runner:
         self.write_results()
         return result
 
+    def datasets_needed(self) -> list[tuple[str, int]]:
+        """The (task, seed) pairs whose demos a cell without ``result.json`` needs, in protocol order
+        (every pair with ``record_only``)."""
+        pending = {
+            (c.task, c.seed) for c in self.cells if not (c.directory(self.out) / "result.json").is_file()
+        }
+        return [
+            (t, s)
+            for t in self.cfg.tasks
+            for s in self.cfg.seeds
+            if self.cfg.record_only or (t, s) in pending
+        ]
+
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "protocol.json").write_text(json.dumps(asdict(self.cfg), indent=2))
@@ -421,9 +435,10 @@ class Runner:
             None,
             f"protocol '{self.cfg.name}': {len(self.cells)} cells, {self.cfg.jobs} at a time, in {self.out}",
         )
-        for task in self.cfg.tasks:  # demos first (once each), so parallel cells never race for them
-            for seed in self.cfg.seeds:
-                self.dataset(task, seed)
+        # demos first (once each), so parallel cells never race for them; on a resume only those that a
+        # cell still to run needs (a finished protocol's demos may have been deleted to save disk)
+        for task, seed in self.datasets_needed():
+            self.dataset(task, seed)
         if self.cfg.record_only:
             return []
         with ThreadPoolExecutor(max_workers=self.cfg.jobs) as pool:

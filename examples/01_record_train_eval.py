@@ -38,16 +38,31 @@ def main() -> None:
 
     # 1. Record expert demos: point clouds, state, actions and the object poses (observation.object_pose).
     repo_id, root = f"local/{args.task}", args.out / "dataset"
-    record(RecordConfig(task=args.task, num_episodes=episodes, obs=obs, overwrite=True, progress=False,
-                        dataset=RecordDatasetConfig(repo_id=repo_id, root=str(root), image_mode="none")))
+    record(
+        RecordConfig(
+            task=args.task,
+            num_episodes=episodes,
+            obs=obs,
+            overwrite=True,
+            progress=False,
+            dataset=RecordDatasetConfig(repo_id=repo_id, root=str(root), image_mode="none"),
+        )
+    )
 
     # 2. Train x_dp3: the config a `lerobot-train --policy.type=x_dp3 ...` command line would build.
     policy = XDP3Config(device="cpu", push_to_hub=False, scheduler_warmup_steps=min(200, steps))
     if args.tiny:
         policy.action_head.down_dims = (32, 64)
-    train_cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id=repo_id, root=str(root)), policy=policy,
-                                    output_dir=args.out / "train", steps=steps, batch_size=32 if not args.tiny else 4,
-                                    save_freq=steps, log_freq=100, num_workers=0)
+    train_cfg = TrainPipelineConfig(
+        dataset=DatasetConfig(repo_id=repo_id, root=str(root)),
+        policy=policy,
+        output_dir=args.out / "train",
+        steps=steps,
+        batch_size=32 if not args.tiny else 4,
+        save_freq=steps,
+        log_freq=100,
+        num_workers=0,
+    )
     train_cfg.wandb.enable = False
     train(train_cfg)
     checkpoint = args.out / "train" / "checkpoints" / "last" / "pretrained_model"
@@ -57,12 +72,17 @@ def main() -> None:
     #    command line; the weights come from `pretrained_path` below.)
     policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)
     policy_cfg.pretrained_path = checkpoint
-    eval_cfg = EvalPipelineConfig(env=XMetaWorldEnvConfig(task=args.task, obs=obs, episode_length=episode_length),
-                                  eval=EvalConfig(n_episodes=eval_episodes, batch_size=min(5, eval_episodes)),
-                                  policy=policy_cfg, output_dir=args.out / "eval")
+    eval_cfg = EvalPipelineConfig(
+        env=XMetaWorldEnvConfig(task=args.task, obs=obs, episode_length=episode_length),
+        eval=EvalConfig(n_episodes=eval_episodes, batch_size=min(5, eval_episodes)),
+        policy=policy_cfg,
+        output_dir=args.out / "eval",
+    )
     eval_main(eval_cfg)
     overall = json.loads((args.out / "eval" / "eval_info.json").read_text())["overall"]
-    print(f"success rate: {overall['pc_success']:.1f}% over {overall['n_episodes']} episodes; checkpoint: {checkpoint}")
+    print(
+        f"success rate: {overall['pc_success']:.1f}% over {overall['n_episodes']} episodes; checkpoint: {checkpoint}"
+    )
 
 
 if __name__ == "__main__":

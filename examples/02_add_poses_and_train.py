@@ -36,12 +36,22 @@ def main() -> None:
     episodes, points, steps = (2, 64, 2) if args.tiny else (10, 512, 2000)
 
     # A dataset "of your own": a recording without its pose feature.
-    record(RecordConfig(task="door-open-v3", num_episodes=episodes, obs=ObservationConfig(num_points=points),
-                        overwrite=True, progress=False,
-                        dataset=RecordDatasetConfig(repo_id="local/mine_full", root=str(args.out / "full"),
-                                                    image_mode="none")))
+    record(
+        RecordConfig(
+            task="door-open-v3",
+            num_episodes=episodes,
+            obs=ObservationConfig(num_points=points),
+            overwrite=True,
+            progress=False,
+            dataset=RecordDatasetConfig(
+                repo_id="local/mine_full", root=str(args.out / "full"), image_mode="none"
+            ),
+        )
+    )
     full = LeRobotDataset("local/mine_full", root=args.out / "full")
-    estimated = torch.as_tensor(np.stack(full.hf_dataset[OBJECT_POSE]))  # (frames, 9): stands in for an estimator
+    estimated = torch.as_tensor(
+        np.stack(full.hf_dataset[OBJECT_POSE])
+    )  # (frames, 9): stands in for an estimator
     mine = remove_feature(full, OBJECT_POSE, output_dir=args.out / "mine", repo_id="local/mine")
 
     # Your estimator's output: per frame and object a position (metres) and a quaternion, in the
@@ -56,9 +66,15 @@ def main() -> None:
     policy = XDP3Config(device="cpu", push_to_hub=False, scheduler_warmup_steps=min(200, steps))
     if args.tiny:
         policy.action_head.down_dims = (32, 64)
-    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/mine_pose", root=str(args.out / "mine_pose")),
-                              policy=policy, output_dir=args.out / "train", steps=steps,
-                              batch_size=4 if args.tiny else 32, save_freq=steps, num_workers=0)
+    cfg = TrainPipelineConfig(
+        dataset=DatasetConfig(repo_id="local/mine_pose", root=str(args.out / "mine_pose")),
+        policy=policy,
+        output_dir=args.out / "train",
+        steps=steps,
+        batch_size=4 if args.tiny else 32,
+        save_freq=steps,
+        num_workers=0,
+    )
     cfg.wandb.enable = False
     train(cfg)
     print(f"checkpoint: {args.out / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}")

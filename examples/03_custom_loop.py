@@ -58,7 +58,9 @@ def main() -> None:
         deg = np.degrees(rotation_error(pose.double(), torch.from_numpy(true_pose).double()).mean().item())
         observation, reward, terminated, truncated, info = env.step(action.cpu().numpy())
         if step % 10 == 0 or terminated[0] or truncated[0]:
-            print(f"step {step:3d}  predicted pose {np.round(pose[0, :3].numpy(), 3)} m  error {cm:.2f} cm / {deg:.1f} deg")
+            print(
+                f"step {step:3d}  predicted pose {np.round(pose[0, :3].numpy(), 3)} m  error {cm:.2f} cm / {deg:.1f} deg"
+            )
         if terminated[0] or truncated[0]:
             print(f"episode ended at step {step}: success = {bool(info.get('is_success', [False])[0])}")
             break

@@ -26,8 +26,14 @@ def main() -> None:
     ap.add_argument("--eval_info", default=None)
     ap.add_argument("--private", action="store_true")
     args = ap.parse_args()
-    push_checkpoint(PushConfig(checkpoint=args.checkpoint, repo_id=args.repo_id, eval_info=args.eval_info,
-                               private=args.private or None))
+    push_checkpoint(
+        PushConfig(
+            checkpoint=args.checkpoint,
+            repo_id=args.repo_id,
+            eval_info=args.eval_info,
+            private=args.private or None,
+        )
+    )
     print(f"pushed: https://huggingface.co/{args.repo_id}")
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -39,8 +40,9 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
     } <= modes
     sweep = parse_config(["--protocol=n_sweep"])
     assert [a for v in sweep.variants for a in v.args] == [
-        f"--policy.interaction.n_cond_steps={n}" for n in (4, 8, 16)
-    ]
+        f"--policy.interaction.n_cond_steps={n}" for n in (4, 16)
+    ]  # N = 8 is the default: compare_metaworld's x_dp3 cells, reused
+    assert sweep.reuse == {"N=8": "compare_metaworld/x_dp3"}
 
 
 def test_an_unknown_protocol_names_the_shipped_ones():
@@ -98,6 +100,49 @@ def test_a_resumed_protocol_records_only_the_demos_its_remaining_cells_need(tmp_
     recorded.clear()
     Runner(cfg).run()
     assert recorded == [(t, s) for t in cfg.tasks for s in cfg.seeds]
+
+
+def _result(variant: str, seed: int, successes: list[int]) -> dict:
+    """A finished cell's result.json (as the runner writes it) on door-open-v3."""
+    return {"task": "door-open-v3", "variant": variant, "policy_type": "x_dp3", "seed": seed,
+            "success": sum(successes) / len(successes), "episodes": len(successes), "successes": successes}  # fmt: skip
+
+
+def test_a_reused_variant_takes_the_other_protocols_cell_and_refuses_another_recipe(tmp_path, capsys):
+    def protocol(name: str, variants: list[VariantSpec], **kw) -> ReproduceConfig:
+        return ReproduceConfig(name=name, tasks=["door-open-v3"], seeds=[0, 1], variants=variants,
+                               output_dir=str(tmp_path / name), **kw)  # fmt: skip
+
+    base = protocol("base", [VariantSpec("x_dp3", "x_dp3")])
+    Runner(base).out.mkdir(parents=True)
+    (Runner(base).out / "protocol.json").write_text(json.dumps(asdict(base)))
+    done = Runner(base).cells[0]  # seed 0 done there, seed 1 not yet
+    done.directory(Runner(base).out).mkdir(parents=True)
+    (done.directory(Runner(base).out) / "result.json").write_text(json.dumps(_result("x_dp3", 0, [1, 0])))
+    ours = protocol("ours", [VariantSpec("new", "x_dp3", ["--policy.interaction.translation_noise_std=0.2"]),
+                             VariantSpec("old", "x_dp3")], reuse={"old": "base/x_dp3"})  # fmt: skip
+    runner = Runner(ours)
+    for cell in runner.cells:  # the variant this protocol trains is done already
+        if cell.variant.name == "new":
+            cell.directory(runner.out).mkdir(parents=True)
+            (cell.directory(runner.out) / "result.json").write_text(
+                json.dumps(_result("new", cell.seed, [0, 0]))
+            )
+    assert runner.datasets_needed() == []  # reused cells need no demos here
+    capsys.readouterr()
+    runner.run()
+    out = capsys.readouterr().out
+    copied = json.loads((runner.out / "cells" / "door-open-v3" / "old" / "seed0" / "result.json").read_text())
+    assert copied["variant"] == "old" and copied["successes"] == [1, 0]
+    assert copied["reused_from"] == "base/cells/door-open-v3/x_dp3/seed0"
+    assert not (runner.out / "cells" / "door-open-v3" / "old" / "seed1").exists()
+    assert "door-open-v3 / old / seed 1: not done yet in base/x_dp3" in out
+
+    other = protocol("other", [VariantSpec("old", "x_dp3")], reuse={"old": "base/x_dp3"}, steps=10)
+    with pytest.raises(ValueError, match=r"differ in \['steps'\]"):
+        Runner(other).run()
+    with pytest.raises(ValueError, match="reuse maps variant names"):
+        protocol("bad", [VariantSpec("old", "x_dp3")], reuse={"missing": "base/x_dp3"})
 
 
 def test_unknown_env_or_task_is_a_clear_error():

@@ -19,7 +19,9 @@ and writes ``<cell>/result.json`` last, atomically (with each episode's success,
 compared episode by episode): a cell with it is done and skipped on a re-run. A cell without it was
 interrupted: its training resumes from its last checkpoint (``lerobot-train --resume=true``; training
 checkpoints every ``checkpoint_every`` steps, and the result lists the steps it resumed from), or, with
-no checkpoint yet, the cell is cleared and run again; its evaluations always run again. ``--jobs`` runs cells in parallel. At the
+no checkpoint yet, the cell is cleared and run again; its evaluations always run again. A variant in
+``reuse`` takes its cells from another protocol's finished ones (the same recipe) instead of training
+them. ``--jobs`` runs cells in parallel. At the
 end (and after every cell) it writes ``results.csv`` (one row per cell), ``results.md`` (mean +- std
 per task and variant over seeds, beside the paper's numbers where the protocol gives them) and
 ``results.png`` (bars with the std as error bars). With ``compare`` pairs, ``results.md`` also gives per task
@@ -122,6 +124,11 @@ class ReproduceConfig:
         oracle_variants: variants whose checkpoints are also evaluated with ``--oracle=gt`` (pose-eval,
             same episodes): the success when the action head is given the true past poses.
         compare: pairs ``[a, b]`` of variant names whose paired difference ``a - b`` results.md reports.
+        reuse: ``{variant: "<protocol>/<variant>"}``: that variant's cells are another protocol's finished
+            cells of the same task and seed (one recipe, run once), read from ``<output_dir>/../<protocol>``
+            and copied here with ``reused_from``, never trained here. The two protocols must share the
+            recipe (budget, observation, train and eval arguments, the variant's policy type and args):
+            a clear error otherwise. A cell not yet done there is left for a later run.
         output_dir: where data, cells and results go.
         jobs: cells run in parallel (one machine; on a GPU several small trainings share it).
         checkpoint_every: training saves a checkpoint every this many steps (and after the last), so an
@@ -153,6 +160,7 @@ class ReproduceConfig:
     eval_args: list[str] = field(default_factory=list)
     oracle_variants: list[str] = field(default_factory=list)
     compare: list[list[str]] = field(default_factory=list)
+    reuse: dict[str, str] = field(default_factory=dict)
     output_dir: str | None = None
     jobs: int = 1
     checkpoint_every: int = 500
@@ -171,6 +179,11 @@ class ReproduceConfig:
         if unknown:
             raise ValueError(
                 f"oracle_variants / compare name variants {unknown} that the protocol does not have: {names}"
+            )
+        bad_reuse = {k: v for k, v in self.reuse.items() if k not in names or v.count("/") != 1}
+        if bad_reuse:
+            raise ValueError(
+                f"reuse maps variant names of this protocol ({names}) to '<protocol>/<variant>', got {bad_reuse}"
             )
         if any(len(pair) != 2 or pair[0] == pair[1] for pair in self.compare):
             raise ValueError(f"compare must hold pairs of two different variant names, got {self.compare}")
@@ -196,6 +209,19 @@ class ReproduceConfig:
             family.make_expert(task)  # and a task without a scripted expert (Adroit hammer) too
         if self.output_dir is None:
             self.output_dir = f"outputs/reproduce/{self.name}"
+
+
+RECIPE_FIELDS = ("env", "demos", "steps", "batch_size", "eval_episodes", "eval_batch_size", "eval_seed",
+                 "device", "obs_args", "image_mode", "train_args", "eval_args")  # fmt: skip
+"""What two protocols must share for one's cell to stand for the other's (``reuse``)."""
+
+
+def _config_fields(saved: dict) -> dict:
+    """A ``protocol.json`` as the runner writes it (``asdict``) -> ``ReproduceConfig`` keyword arguments."""
+    known = {f for f in ReproduceConfig.__dataclass_fields__}
+    fields = {k: v for k, v in saved.items() if k in known}
+    fields["variants"] = [VariantSpec(**v) for v in saved["variants"]]
+    return fields
 
 
 def _checkpoint_step(train: Path) -> int | None:
@@ -319,11 +345,36 @@ class Runner:
                    *self.cfg.obs_args], self.out / "data" / f"{task}_seed{seed}.log")  # fmt: skip
         return root
 
-    def run_cell(self, cell: Cell) -> dict:
+    def reused(self, cell: Cell) -> dict | None:
+        """A ``reuse`` cell: the other protocol's result (copied here once), or None while not done there."""
+        protocol, variant = self.cfg.reuse[cell.variant.name].split("/")
+        source_root = self.out.parent / protocol
+        source = Path("cells") / cell.task / variant / f"seed{cell.seed}" / "result.json"
+        if not (source_root / source).is_file():
+            return None
+        theirs = ReproduceConfig(**_config_fields(json.loads((source_root / "protocol.json").read_text())))
+        spec = next((v for v in theirs.variants if v.name == variant), None)
+        differs = [f for f in RECIPE_FIELDS if getattr(theirs, f) != getattr(self.cfg, f)]
+        if spec is None or (spec.policy_type, spec.args) != (cell.variant.policy_type, cell.variant.args):
+            differs.append(f"variant {variant!r} (theirs: {spec}, ours: {cell.variant})")
+        if differs:
+            raise ValueError(
+                f"reuse: {protocol}'s {variant} is not this protocol's {cell.variant.name}: they differ in "
+                f"{differs}; give both the same recipe, or drop {cell.variant.name!r} from reuse to train it here"
+            )
+        result = {**json.loads((source_root / source).read_text()), "variant": cell.variant.name,
+                  "reused_from": f"{protocol}/{source.parent}"}  # fmt: skip
+        cell.directory(self.out).mkdir(parents=True, exist_ok=True)
+        write_json_atomic(cell.directory(self.out) / "result.json", result)
+        return result
+
+    def run_cell(self, cell: Cell) -> dict | None:
         cfg, cell_dir = self.cfg, cell.directory(self.out)
         done = cell_dir / "result.json"
         if done.is_file():
             return json.loads(done.read_text())
+        if cell.variant.name in cfg.reuse:
+            return self.reused(cell)
         start, commit = time.time(), git_commit()
         train = cell_dir / "train"
         reached = _checkpoint_step(train)
@@ -407,8 +458,11 @@ class Runner:
         write_json_atomic(done, result)  # the cell's done marker, written last
         return result
 
-    def _finish(self, cell: Cell) -> dict:
+    def _finish(self, cell: Cell) -> dict | None:
         result = self.run_cell(cell)
+        if result is None:
+            self.say(cell, f"not done yet in {self.cfg.reuse[cell.variant.name]}: left for a later run")
+            return None
         with self.lock:
             self.finished += 1
         self.say(cell, f"success {100 * result['success']:.0f}% of {result['episodes']} episodes")
@@ -419,7 +473,9 @@ class Runner:
         """The (task, seed) pairs whose demos a cell without ``result.json`` needs, in protocol order
         (every pair with ``record_only``)."""
         pending = {
-            (c.task, c.seed) for c in self.cells if not (c.directory(self.out) / "result.json").is_file()
+            (c.task, c.seed)
+            for c in self.cells
+            if c.variant.name not in self.cfg.reuse and not (c.directory(self.out) / "result.json").is_file()
         }
         return [
             (t, s)
@@ -442,7 +498,7 @@ class Runner:
         if self.cfg.record_only:
             return []
         with ThreadPoolExecutor(max_workers=self.cfg.jobs) as pool:
-            results = list(pool.map(self._finish, self.cells))
+            results = [r for r in pool.map(self._finish, self.cells) if r is not None]
         self.write_results()
         return results
 

@@ -1,0 +1,61 @@
+"""Copy a protocol run's finished cells into ``benchmarks/results/<protocol>/`` and remake its tables.
+
+The long protocols run in the background from a clean clone of a fixed commit (so later edits do not mix
+in); this is how their cells reach the repository: each ``<run>/cells/<task>/<variant>/seed<N>/result.json``
+becomes ``benchmarks/results/<protocol>/cells/<task>_<variant>_seed<N>.json``, the run's ``protocol.json``
+is copied beside them, and ``results.csv`` / ``results.md`` / ``results.png`` are made again from every cell
+there by this repository's report code (``lerobot_ximitator.cli.reproduce_report``), in the protocol's
+cell order.
+
+    .venv/bin/python benchmarks/copy_cells.py --protocol=compare_metaworld \\
+        --run=<clone>/outputs/reproduce/compare_metaworld
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+from lerobot_ximitator.cli.reproduce import Runner, parse_config
+from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--protocol", required=True, help="a protocol name of configs/protocols/")
+    parser.add_argument("--run", type=Path, help="the run's output_dir (leave out to only remake the tables)")
+    args = parser.parse_args()
+
+    dst = RESULTS / args.protocol
+    (dst / "cells").mkdir(parents=True, exist_ok=True)
+    if args.run is not None:
+        if not (args.run / "cells").is_dir():
+            raise SystemExit(f"{args.run} has no cells/: pass the runner's output_dir")
+        if (args.run / "protocol.json").is_file():
+            shutil.copyfile(args.run / "protocol.json", dst / "protocol.json")
+        for result in sorted((args.run / "cells").glob("*/*/seed*/result.json")):
+            task, variant, seed = result.parts[-4:-1]
+            shutil.copyfile(result, dst / "cells" / f"{task}_{variant}_{seed}.json")
+
+    with tempfile.TemporaryDirectory() as scratch:  # the runner's output_dir is not used: no cell runs
+        cfg = parse_config([f"--protocol={args.protocol}", f"--output_dir={scratch}"])
+        cells = Runner(cfg).cells
+    rows = []
+    for cell in cells:
+        path = dst / "cells" / f"{cell.task}_{cell.variant.name}_seed{cell.seed}.json"
+        if path.is_file():
+            rows.append(json.loads(path.read_text()))
+    write_csv(rows, dst / "results.csv")
+    (dst / "results.md").write_text(markdown_table(rows, cfg) + comparison_tables(rows, cfg))
+    if rows:
+        bar_chart(rows, cfg, dst / "results.png")
+    print(f"{args.protocol}: {len(rows)} of {len(cells)} cells in {dst}")
+
+
+if __name__ == "__main__":
+    main()

@@ -20,7 +20,7 @@ import tempfile
 from pathlib import Path
 
 from lerobot_ximitator.cli.reproduce import Runner, parse_config
-from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
+from lerobot_ximitator.cli.reproduce_report import write_tables
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -50,10 +50,7 @@ def main() -> None:
         path = dst / "cells" / f"{cell.task}_{cell.variant.name}_seed{cell.seed}.json"
         if path.is_file():
             rows.append(json.loads(path.read_text()))
-    write_csv(rows, dst / "results.csv")
-    (dst / "results.md").write_text(markdown_table(rows, cfg) + comparison_tables(rows, cfg))
-    if rows:
-        bar_chart(rows, cfg, dst / "results.png")
+    write_tables(rows, cfg, dst)
     print(f"{args.protocol}: {len(rows)} of {len(cells)} cells in {dst}")
 
 

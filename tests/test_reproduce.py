@@ -143,6 +143,9 @@ def test_a_reused_variant_takes_the_other_protocols_cell_and_refuses_another_rec
         Runner(other).run()
     with pytest.raises(ValueError, match="reuse maps variant names"):
         protocol("bad", [VariantSpec("old", "x_dp3")], reuse={"missing": "base/x_dp3"})
+    (Runner(base).out / "protocol.json").unlink()  # cells without their recipe: refused, not trusted
+    with pytest.raises(FileNotFoundError, match="no protocol.json"):
+        Runner(protocol("later", [VariantSpec("old", "x_dp3")], reuse={"old": "base/x_dp3"})).run()
 
 
 def test_unknown_env_or_task_is_a_clear_error():

@@ -61,7 +61,7 @@ from lerobot.utils.constants import (
     TRAINING_STATE_DIR,
 )
 
-from lerobot_ximitator.cli.reproduce_report import bar_chart, comparison_tables, markdown_table, write_csv
+from lerobot_ximitator.cli.reproduce_report import write_tables
 from lerobot_ximitator.data.writer import write_json_atomic
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # src/lerobot_ximitator/cli/reproduce.py -> the repository
@@ -218,7 +218,7 @@ RECIPE_FIELDS = ("env", "demos", "steps", "batch_size", "eval_episodes", "eval_b
 
 def _config_fields(saved: dict) -> dict:
     """A ``protocol.json`` as the runner writes it (``asdict``) -> ``ReproduceConfig`` keyword arguments."""
-    known = {f for f in ReproduceConfig.__dataclass_fields__}
+    known = set(ReproduceConfig.__dataclass_fields__)
     fields = {k: v for k, v in saved.items() if k in known}
     fields["variants"] = [VariantSpec(**v) for v in saved["variants"]]
     return fields
@@ -352,7 +352,13 @@ class Runner:
         source = Path("cells") / cell.task / variant / f"seed{cell.seed}" / "result.json"
         if not (source_root / source).is_file():
             return None
-        theirs = ReproduceConfig(**_config_fields(json.loads((source_root / "protocol.json").read_text())))
+        saved = source_root / "protocol.json"
+        if not saved.is_file():
+            raise FileNotFoundError(
+                f"reuse: {source_root} has cells but no protocol.json, so its recipe cannot be checked; "
+                f"run that protocol with lerobot-ximitator-reproduce (it writes protocol.json first)"
+            )
+        theirs = ReproduceConfig(**_config_fields(json.loads(saved.read_text())))
         spec = next((v for v in theirs.variants if v.name == variant), None)
         differs = [f for f in RECIPE_FIELDS if getattr(theirs, f) != getattr(self.cfg, f)]
         if spec is None or (spec.policy_type, spec.args) != (cell.variant.policy_type, cell.variant.args):
@@ -510,13 +516,7 @@ class Runner:
 
     def write_results(self) -> None:
         with self.lock:
-            rows = self.results()
-            write_csv(rows, self.out / "results.csv")
-            (self.out / "results.md").write_text(
-                markdown_table(rows, self.cfg) + comparison_tables(rows, self.cfg)
-            )
-            if rows:
-                bar_chart(rows, self.cfg, self.out / "results.png")
+            write_tables(self.results(), self.cfg, self.out)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -32,6 +32,14 @@ COLUMNS = (
 """The columns of results.csv (per-episode successes stay in each cell's result.json)."""
 
 
+def write_tables(rows: list[dict], cfg: ReproduceConfig, out: Path) -> None:
+    """``results.csv``, ``results.md`` and (with any row) ``results.png`` of ``rows`` into ``out``."""
+    write_csv(rows, out / "results.csv")
+    (out / "results.md").write_text(markdown_table(rows, cfg) + comparison_tables(rows, cfg))
+    if rows:
+        bar_chart(rows, cfg, out / "results.png")
+
+
 def write_csv(rows: list[dict], path: Path) -> None:
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:

@@ -7,8 +7,14 @@ import pytest
 from scipy import stats as scipy_stats
 
 from lerobot_ximitator.cli.reproduce import ReproduceConfig, VariantSpec
-from lerobot_ximitator.cli.reproduce_report import comparison_tables, markdown_table
-from lerobot_ximitator.stats import mean_interval, paired_bootstrap, wilson_interval
+from lerobot_ximitator.cli.reproduce_report import answer, comparison_tables, markdown_table
+from lerobot_ximitator.stats import (
+    Interval,
+    PairedDifference,
+    mean_interval,
+    paired_bootstrap,
+    wilson_interval,
+)
 
 
 def test_mean_interval_is_the_student_t_interval_over_seeds():
@@ -89,7 +95,43 @@ def test_comparison_tables_report_pairs_and_the_oracle():
     # 4 episodes: the episode bootstrap gives the difference an interval; the mean and seeds are exact
     assert "| x_dp3 - dp3 | 25.0 [" in text and text.count("| +25, +25 |") == 2
     assert "| x_dp3 with true past poses - x_dp3 | 25.0 [" in text
+    assert "- **x_dp3 " in text and "- **The true past poses " in text  # each difference's sentence
     assert comparison_tables(rows, _cfg()) == ""
+
+
+def _diff(mean: float, low: float, high: float, p: float, n: int = 5) -> PairedDifference:
+    return PairedDifference(Interval(mean, low, high, n), p, (mean,) * n)
+
+
+def test_the_answer_sentence_follows_the_interval_not_the_mean():
+    assert answer("x_dp3", "dp3", _diff(0.10, 0.02, 0.20, 0.99), 5).startswith(
+        "**x_dp3 beats dp3** by 10.0 points"
+    )
+    assert answer("x_dp3", "dp3", _diff(-0.08, -0.15, -0.01, 0.01), 5).startswith(
+        "**x_dp3 is behind dp3** by 8.0"
+    )
+    # a mean of +9 points whose interval holds 0 is no win, and a lean is said as the bootstrap's, not a result
+    tie = answer("x_dp3", "dp3", _diff(0.09, -0.01, 0.20, 0.95), 5)
+    assert (
+        tie.startswith("**x_dp3 and dp3 are not told apart**")
+        and "puts x_dp3 ahead with probability 0.95" in tie
+    )
+    behind = answer("x_dp3", "dp3", _diff(-0.09, -0.20, 0.01, 0.04), 5)
+    assert "puts dp3 ahead with probability 0.96" in behind
+    assert "neither is ahead" in answer("x_dp3", "dp3", _diff(0.01, -0.1, 0.1, 0.55), 5)
+    assert "seeds done" not in tie  # all planned seeds in: the protocol's answer
+    partial = answer("x_dp3", "dp3", _diff(0.10, 0.02, 0.20, 0.99, n=2), 5)
+    assert partial.endswith("2 of 5 seeds done: not the protocol's answer yet.")
+    one = answer("x_dp3", "dp3", _diff(0.10, 0.02, 0.20, 0.99, n=1), 5)
+    assert "counts the episodes only" in one
+
+
+def test_the_oracle_answer_says_whether_the_action_head_uses_the_pose_channel():
+    assert answer("x_dp3", "x_dp3", _diff(0.14, 0.015, 0.255, 0.98), 5, oracle=True).startswith(
+        "**The true past poses raise x_dp3's success**"
+    )
+    flat = answer("x_dp3", "x_dp3", _diff(0.03, -0.06, 0.14, 0.70), 5, oracle=True)
+    assert flat.startswith("**The true past poses do not change x_dp3's success measurably**")
 
 
 @pytest.mark.parametrize(("episodes", "points"), [(50, 7), (100, 5), (400, 2)])

@@ -3,7 +3,7 @@
 ``results.md`` has the mean +- std over seeds per task and variant (beside the paper's numbers), and, for
 a protocol with ``compare`` pairs or ``oracle_variants``, each variant's mean with a 95% interval over
 seeds and the paired differences with a bootstrap interval over seeds and episodes
-(:mod:`lerobot_ximitator.stats`).
+(:mod:`lerobot_ximitator.stats`), each difference also said in a plain sentence (:func:`answer`).
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from lerobot_ximitator.stats import PairedDifference, mean_interval, paired_bootstrap
 
 if TYPE_CHECKING:
     from lerobot_ximitator.cli.reproduce import ReproduceConfig
@@ -107,15 +109,14 @@ def comparison_tables(rows: list[dict], cfg: ReproduceConfig) -> str:
     """Per task: each variant's mean with a 95% t-interval over seeds; each ``compare`` pair's paired
     difference (two-level bootstrap over seeds and episodes); each oracle variant's gain from true past
     poses. Empty when the protocol asks for none of them."""
-    from lerobot_ximitator.stats import mean_interval, paired_bootstrap
-
     if not cfg.compare and not cfg.oracle_variants:
         return ""
     lines = ["", "## Intervals and paired differences", "",
              "Success in %, mean over training seeds [95% interval]. Variants: Student-t over the per-seed rates. "
              "Differences a - b: per seed on the same demos, training seed and evaluation episodes, averaged over "
              "seeds; interval and P(a - b > 0) from a bootstrap that resamples seeds, then episodes within each "
-             "seed (10,000 replicates). Only seeds done for both sides count.", ""]  # fmt: skip
+             "seed (10,000 replicates). Only seeds done for both sides count. Below each table, each difference "
+             "in a sentence: \"beats\" or \"is behind\" only where its 95% interval excludes 0.", ""]  # fmt: skip
     for task in cfg.tasks:
         lines += [f"### {task}", "", "| | mean [95% interval] (seeds) | per seed |", "|---|---|---|"]
         for v in cfg.variants:
@@ -126,17 +127,54 @@ def comparison_tables(rows: list[dict], cfg: ReproduceConfig) -> str:
                 lines.append(f"| {v.name} | {mean_interval(per_seed).format()} | {per} |")
         pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
         pairs += [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
+        answers = []
         for a, b, key_a, key_b in pairs:
             ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
             seeds = sorted(set(ma) & set(mb))
             if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
                 continue
             d = paired_bootstrap(np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds]))
-            label = f"{a} with true past poses - {a}" if key_a == "oracle_successes" else f"{a} - {b}"
+            oracle = key_a == "oracle_successes"
+            label = f"{a} with true past poses - {a}" if oracle else f"{a} - {b}"
             per = ", ".join(f"{100 * x:+.0f}" for x in d.per_seed)
             lines.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
-        lines.append("")
+            answers.append(answer(a, b, d, len(cfg.seeds), oracle=oracle))
+        lines += ["", *(f"- {s}" for s in answers), ""] if answers else [""]
     return "\n".join(lines)
+
+
+def answer(a: str, b: str, d: PairedDifference, seeds_planned: int, oracle: bool = False) -> str:
+    """The plain sentence for one paired difference ``a - b``: which side is ahead, by how much, with what
+    confidence, and on how many of the planned seeds. "Ahead" and "behind" need the 95% interval to
+    exclude 0; otherwise the two are "not told apart", whatever the mean says. ``oracle``: ``b`` is ``a``
+    on its own past poses and ``a`` the same checkpoint on the true ones."""
+    m, lo, hi = 100 * d.interval.mean, 100 * d.interval.low, 100 * d.interval.high
+    n = d.interval.n
+    stat = f"{m:+.1f} points [{lo:+.1f}, {hi:+.1f}], P(>0) = {d.prob_positive:.2f}"
+    if oracle:
+        if lo > 0:
+            text = (f"**The true past poses raise {a}'s success** ({stat}): its action head uses the pose "
+                    "channel, and its own pose estimates cost it.")  # fmt: skip
+        elif hi < 0:
+            text = f"**The true past poses lower {a}'s success** ({stat})."
+        else:
+            text = (f"**The true past poses do not change {a}'s success measurably** ({stat}): no evidence "
+                    "here that its action head relies on the pose channel.")  # fmt: skip
+    elif lo > 0:
+        text = f"**{a} beats {b}** by {m:.1f} points ({a} - {b} = {stat})."
+    elif hi < 0:
+        text = f"**{a} is behind {b}** by {-m:.1f} points ({a} - {b} = {stat})."
+    else:
+        p = d.prob_positive
+        # a one-sided lean the two-sided 95% interval does not confirm: said, but not as a result
+        lean = (f"; the bootstrap puts {a if p > 0.5 else b} ahead with probability {max(p, 1 - p):.2f}"
+                if p <= 0.1 or p >= 0.9 else "; neither is ahead with any confidence")  # fmt: skip
+        text = f"**{a} and {b} are not told apart** ({a} - {b} = {stat}: the 95% interval holds 0{lean})."
+    if n == 1:
+        text += " One seed: the interval counts the episodes only, not the spread between training seeds."
+    if n < seeds_planned:
+        text += f" {n} of {seeds_planned} seeds done: not the protocol's answer yet."
+    return text
 
 
 def bar_chart(rows: list[dict], cfg: ReproduceConfig, path: Path) -> None:

@@ -1,0 +1,159 @@
+"""What x_rise's action head is given: the decoder readout for RISE's learned query against phi(past poses).
+
+RISE's decoder reads the encoder memory out with one query over a zero target, so in its first layer the
+query only sets the cross-attention weights, and the readout is a weighted mean of memory tokens. X-RISE
+(``readout_query=replace``) swaps the learned query for phi_a(past poses): the past poses can reach the
+action head only through which tokens that mean weights. This probe measures, on training frames of a
+checkpoint's own dataset (frames with a full past, ground-truth past poses, no condition noise):
+
+- the query norms (learned, and the query each checkpoint's ``readout_query`` makes from phi(past));
+- the first decoder layer's cross-attention: entropy as a fraction of log(tokens) (1 = uniform), and
+  the effective number of tokens exp(entropy) against the number of tokens;
+- how much the action condition moves with the past: the distance between a row's readout for its own
+  past and for another row's past (same observation), against the distance between two rows' readouts
+  (different observations, each its own past). Near 0: the past poses barely reach the action head.
+
+Usage (from the repository root; each argument a checkpoint's pretrained_model directory, whose
+train_config.json names its dataset):
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/probes/probe_x_rise_readout.py \\
+        <run>/cells/door-open-v3/x_rise/seed1/train/checkpoints/last/pretrained_model ...
+
+``--init`` adds, per checkpoint, the same policy type and config freshly initialised (seed 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.datasets.factory import make_dataset
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.import_utils import register_third_party_plugins
+
+from lerobot_ximitator.core.conditions import READOUT_QUERIES
+
+
+def load(pretrained: Path) -> tuple[TrainPipelineConfig, object]:
+    cfg = TrainPipelineConfig.from_pretrained(pretrained)
+    cfg.policy.pretrained_path = pretrained
+    cfg.policy.device = "cpu"
+    return cfg, make_dataset(cfg)
+
+
+def frames_with_a_past(dataset, n_frames: int, n_past: int, seed: int = 0) -> list[int]:
+    """Indices of frames at least n_past steps into their episode, evenly over the dataset."""
+    index = dataset.hf_dataset["frame_index"]
+    ok = [i for i, f in enumerate(index) if int(f) >= n_past]
+    g = torch.Generator().manual_seed(seed)
+    return [ok[i] for i in torch.randperm(len(ok), generator=g)[:n_frames].tolist()]
+
+
+def attention_stats(layer, query: torch.Tensor, memory, pos, padding_mask) -> tuple[float, float, float]:
+    """First decoder layer's cross-attention for queries (B, d): (entropy / log(tokens), exp(entropy),
+    tokens), averaged over rows and heads. Recomputes the layer's first two sublayers with weights on."""
+    query_pos = query.unsqueeze(1)
+    x = torch.zeros_like(query_pos)
+    q = x + query_pos
+    x = layer.norms[0](x + layer.self_attn(q, q, x, need_weights=False)[0])
+    _, w = layer.cross_attn(
+        x + query_pos, memory + pos, memory, key_padding_mask=padding_mask, need_weights=True,
+        average_attn_weights=False,
+    )  # fmt: skip
+    w = w.squeeze(2)  # (B, heads, T)
+    entropy = -(w.clamp_min(1e-12).log() * w).sum(-1)  # (B, heads)
+    tokens = (~padding_mask).sum(-1).float()  # (B,)
+    frac = (entropy / tokens.log().unsqueeze(-1)).mean().item()
+    return frac, entropy.exp().mean().item(), tokens.mean().item()
+
+
+@torch.no_grad()
+def probe(policy, batch: dict, label: str) -> dict:
+    """One checkpoint's figures on one batch (B rows); a rise checkpoint gets the learned query's only."""
+    readouts = policy.encode(batch)
+    learned = readouts.query
+    x = getattr(policy, "interaction", None)
+
+    # the encoder memory again, to recompute the first layer's attention with its weights
+    captured = {}
+
+    def grab(module, args):
+        captured["args"] = args
+
+    hook = policy.transformer.decoder_layers[0].register_forward_pre_hook(grab)
+    readouts.decode(learned)
+    hook.remove()
+    _, _, memory, pos, padding_mask = captured["args"]
+    layer = policy.transformer.decoder_layers[0]
+
+    r_base = readouts.base
+    out = {"checkpoint": label, "policy": policy.name, "rows": int(learned.shape[0])}
+    out["query_norm_learned"] = learned.norm(dim=-1).mean().item()
+    queries = [("learned", learned)]
+    if x is not None:
+        mode = x.cond.query
+        past = policy.split_training_batch(batch, mask_padding=False).past_poses  # (B, N, D), no noise
+        phi = x.cond.phi_a(past)
+        conditioned = READOUT_QUERIES[mode](phi, learned)
+        shifted = READOUT_QUERIES[mode](x.cond.phi_a(past.roll(1, dims=0)), learned)  # another row's past
+        r_own, r_other = readouts.decode(conditioned), readouts.decode(shifted)
+        out.update(readout_query=mode, mode=policy.config.interaction.mode)
+        out["phi_norm"] = phi.norm(dim=-1).mean().item()
+        out["query_norm_conditioned"] = conditioned.norm(dim=-1).mean().item()
+        queries.append(("conditioned", conditioned))
+    for name, q in queries:
+        frac, eff, tokens = attention_stats(layer, q, memory, pos, padding_mask)
+        out[f"attn_entropy_frac_{name}"] = frac
+        out[f"attn_effective_tokens_{name}"] = eff
+        out["tokens"] = tokens
+    out["base_shift_other_row"] = (r_base - r_base.roll(1, dims=0)).norm(dim=-1).mean().item()
+    if x is not None:
+        out["readout_shift_other_past"] = (r_own - r_other).norm(dim=-1).mean().item()
+        out["readout_shift_other_row"] = (r_own - r_own.roll(1, dims=0)).norm(dim=-1).mean().item()
+        out["cos_conditioned_vs_base"] = torch.cosine_similarity(r_own, r_base, dim=-1).mean().item()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoints", nargs="+", type=Path)
+    ap.add_argument("--frames", type=int, default=64)
+    ap.add_argument("--init", action="store_true", help="also each config freshly initialised")
+    args = ap.parse_args()
+    register_third_party_plugins()
+    torch.manual_seed(0)
+    for pretrained in args.checkpoints:
+        cfg, dataset = load(pretrained)
+        pre, _ = make_pre_post_processors(cfg.policy, pretrained_path=str(pretrained))
+        policies = [(str(pretrained), make_policy(cfg.policy, ds_meta=dataset.meta))]
+        if args.init:
+            torch.manual_seed(0)
+            cfg.policy.pretrained_path = None
+            policies.append(
+                (f"{pretrained} (freshly initialised)", make_policy(cfg.policy, ds_meta=dataset.meta))
+            )
+        interaction = getattr(policies[0][1].config, "interaction", None)
+        n_past = interaction.n_cond_steps if interaction is not None else 8  # rise: the same frames as x_rise
+        idx = frames_with_a_past(dataset, args.frames, n_past)
+        items = [dataset[i] for i in idx]
+        batch = {
+            k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)
+        }
+        batch = pre(batch)
+        for label, policy in policies:
+            policy.eval()
+            print(
+                json.dumps(
+                    {
+                        k: (round(v, 4) if isinstance(v, float) else v)
+                        for k, v in probe(policy, batch, label).items()
+                    }
+                )
+            )
+
+
+if __name__ == "__main__":
+    main()

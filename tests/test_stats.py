@@ -37,8 +37,14 @@ def test_paired_bootstrap_extremes():
     a = np.ones((3, 20))
     same = paired_bootstrap(a, a)
     assert (same.interval.mean, same.interval.low, same.interval.high, same.prob_positive) == (0, 0, 0, 0)
+    assert same.prob_negative == 0  # every replicate ties: neither side
     better = paired_bootstrap(a, np.zeros((3, 20)))
-    assert (better.interval.low, better.interval.high, better.prob_positive) == (1, 1, 1)
+    assert (better.interval.low, better.interval.high, better.prob_positive, better.prob_negative) == (
+        1,
+        1,
+        1,
+        0,
+    )
     assert better.per_seed == (1.0, 1.0, 1.0)
 
 
@@ -99,8 +105,11 @@ def test_comparison_tables_report_pairs_and_the_oracle():
     assert comparison_tables(rows, _cfg()) == ""
 
 
-def _diff(mean: float, low: float, high: float, p: float, n: int = 5) -> PairedDifference:
-    return PairedDifference(Interval(mean, low, high, n), p, (mean,) * n)
+def _diff(
+    mean: float, low: float, high: float, p: float, n: int = 5, p_neg: float | None = None
+) -> PairedDifference:
+    p_neg = 1 - p if p_neg is None else p_neg
+    return PairedDifference(Interval(mean, low, high, n), p, (mean,) * n, p_neg)
 
 
 def test_the_answer_sentence_follows_the_interval_not_the_mean():
@@ -119,6 +128,8 @@ def test_the_answer_sentence_follows_the_interval_not_the_mean():
     behind = answer("x_dp3", "dp3", _diff(-0.09, -0.20, 0.01, 0.04), 5)
     assert "puts dp3 ahead with probability 0.96" in behind
     assert "neither is ahead" in answer("x_dp3", "dp3", _diff(0.01, -0.1, 0.1, 0.55), 5)
+    # one discordant episode: no replicate above 0, but most tie rather than fall below: no lean
+    assert "neither is ahead" in answer("x_dp3", "dp3", _diff(-0.02, -0.06, 0.0, 0.0, p_neg=0.64), 5)
     assert "seeds done" not in tie  # all planned seeds in: the protocol's answer
     partial = answer("x_dp3", "dp3", _diff(0.10, 0.02, 0.20, 0.99, n=2), 5)
     assert partial.endswith("2 of 5 seeds done: not the protocol's answer yet.")

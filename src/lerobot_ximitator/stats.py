@@ -74,11 +74,13 @@ def wilson_interval(successes: int, trials: int, level: float = 0.95) -> Interva
 
 @dataclass(frozen=True)
 class PairedDifference:
-    """``a - b`` over seeds: its mean, bootstrap interval, P(a - b > 0) under the bootstrap, per-seed values."""
+    """``a - b`` over seeds: its mean, bootstrap interval, P(a - b > 0) and P(a - b < 0) under the bootstrap
+    (they need not sum to 1: a replicate can tie), per-seed values."""
 
     interval: Interval
     prob_positive: float
     per_seed: tuple[float, ...]
+    prob_negative: float = float("nan")
 
 
 def paired_bootstrap(
@@ -94,7 +96,7 @@ def paired_bootstrap(
         seed: the bootstrap's RNG seed (the result is a function of the data and this seed).
     Returns:
         the observed mean difference over seeds with its percentile interval, the bootstrap
-        probability that the difference is > 0, and the per-seed differences.
+        probabilities that the difference is > 0 and < 0, and the per-seed differences.
     """
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if a.shape != b.shape or a.ndim != 2 or a.size == 0:
@@ -110,4 +112,9 @@ def paired_bootstrap(
     replicates = diff[seeds[..., None], episodes].mean(axis=(1, 2))
     lo, hi = np.quantile(replicates, [0.5 - level / 2, 0.5 + level / 2])
     interval = Interval(float(per_seed.mean()), float(lo), float(hi), n_seeds)
-    return PairedDifference(interval, float((replicates > 0).mean()), tuple(float(x) for x in per_seed))
+    return PairedDifference(
+        interval,
+        float((replicates > 0).mean()),
+        tuple(float(x) for x in per_seed),
+        float((replicates < 0).mean()),
+    )

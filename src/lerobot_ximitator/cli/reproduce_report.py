@@ -165,10 +165,15 @@ def answer(a: str, b: str, d: PairedDifference, seeds_planned: int, oracle: bool
     elif hi < 0:
         text = f"**{a} is behind {b}** by {-m:.1f} points ({a} - {b} = {stat})."
     else:
-        p = d.prob_positive
-        # a one-sided lean the two-sided 95% interval does not confirm: said, but not as a result
-        lean = (f"; the bootstrap puts {a if p > 0.5 else b} ahead with probability {max(p, 1 - p):.2f}"
-                if p <= 0.1 or p >= 0.9 else "; neither is ahead with any confidence")  # fmt: skip
+        # a one-sided lean the two-sided 95% interval does not confirm: said, but not as a result. P(a < b)
+        # is counted on its own, not as 1 - P(a > b): replicates that tie lean neither way
+        p_pos, p_neg = d.prob_positive, d.prob_negative
+        if p_pos >= 0.9:
+            lean = f"; the bootstrap puts {a} ahead with probability {p_pos:.2f}"
+        elif p_neg >= 0.9:
+            lean = f"; the bootstrap puts {b} ahead with probability {p_neg:.2f}"
+        else:
+            lean = "; neither is ahead with any confidence"
         text = f"**{a} and {b} are not told apart** ({a} - {b} = {stat}: the 95% interval holds 0{lean})."
     if n == 1:
         text += " One seed: the interval counts the episodes only, not the spread between training seeds."

@@ -20,6 +20,10 @@ train_config.json names its dataset):
         <run>/cells/door-open-v3/x_rise/seed1/train/checkpoints/last/pretrained_model ...
 
 ``--init`` adds, per checkpoint, the same policy type and config freshly initialised (seed 0).
+``--heldout_root <dataset>`` adds the action head's training loss (the policy's own ``forward``, with its
+condition noise, fixed diffusion noise and timesteps) on frames with a full past of the checkpoint's own
+dataset against the same number of frames of another recording (other demos of the same task): a policy
+that leans on a shortcut in its training demos fits them better than it fits others.
 """
 
 from __future__ import annotations
@@ -50,6 +54,24 @@ def frames_with_a_past(dataset, n_frames: int, n_past: int, seed: int = 0) -> li
     ok = [i for i, f in enumerate(index) if int(f) >= n_past]
     g = torch.Generator().manual_seed(seed)
     return [ok[i] for i in torch.randperm(len(ok), generator=g)[:n_frames].tolist()]
+
+
+@torch.no_grad()
+def action_loss(policy, pre, dataset, frames: list[int], batch_size: int = 32, seed: int = 1234) -> float:
+    """Mean action loss over ``frames`` in batches, each batch's diffusion noise from ``seed`` + its index."""
+    losses = []
+    for b, start in enumerate(range(0, len(frames), batch_size)):
+        batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
+        torch.manual_seed(seed + b)
+        loss, info = policy.forward(batch)
+        losses.append(info.get("loss_action", loss.item()))
+    return sum(losses) / len(losses)
+
+
+def collate(items: list[dict]) -> dict:
+    return {
+        k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)
+    }
 
 
 def attention_stats(layer, query: torch.Tensor, memory, pos, padding_mask) -> tuple[float, float, float]:
@@ -122,6 +144,8 @@ def main() -> None:
     ap.add_argument("checkpoints", nargs="+", type=Path)
     ap.add_argument("--frames", type=int, default=64)
     ap.add_argument("--init", action="store_true", help="also each config freshly initialised")
+    ap.add_argument("--heldout_root", type=Path, help="another recording of the task: held-out action loss")
+    ap.add_argument("--loss_frames", type=int, default=256, help="frames per dataset for the held-out loss")
     args = ap.parse_args()
     register_third_party_plugins()
     torch.manual_seed(0)
@@ -137,22 +161,25 @@ def main() -> None:
             )
         interaction = getattr(policies[0][1].config, "interaction", None)
         n_past = interaction.n_cond_steps if interaction is not None else 8  # rise: the same frames as x_rise
-        idx = frames_with_a_past(dataset, args.frames, n_past)
-        items = [dataset[i] for i in idx]
-        batch = {
-            k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)
-        }
-        batch = pre(batch)
+        batch = pre(collate([dataset[i] for i in frames_with_a_past(dataset, args.frames, n_past)]))
+        heldout = None
+        if args.heldout_root is not None:
+            cfg.dataset.root = str(args.heldout_root)
+            cfg.dataset.repo_id = f"local/{args.heldout_root.name}"
+            heldout = make_dataset(cfg)
         for label, policy in policies:
             policy.eval()
-            print(
-                json.dumps(
-                    {
-                        k: (round(v, 4) if isinstance(v, float) else v)
-                        for k, v in probe(policy, batch, label).items()
-                    }
+            out = probe(policy, batch, label)
+            if heldout is not None:
+                own = action_loss(
+                    policy, pre, dataset, frames_with_a_past(dataset, args.loss_frames, n_past, 1)
                 )
-            )
+                other = action_loss(
+                    policy, pre, heldout, frames_with_a_past(heldout, args.loss_frames, n_past, 1)
+                )
+                out.update(heldout=args.heldout_root.name, action_loss_own=own, action_loss_heldout=other)
+                out["action_loss_heldout_over_own"] = other / own
+            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}))
 
 
 if __name__ == "__main__":

@@ -35,10 +35,15 @@ class Interval:
     def format(self, scale: float = 100.0, digits: int = 1) -> str:
         """E.g. ``"42.0 [35.1, 48.9] (n=5)"`` (scaled to percent by default); ``"44.0 (n=1: no
         interval)"`` where there is none (one seed)."""
-        f = f"{{:.{digits}f}}"
+
+        def f(x: float) -> str:
+            return (
+                f"{round(scale * x, digits) + 0.0:.{digits}f}"  # + 0.0: a mean of -1e-17 prints 0.0, not -0.0
+            )
+
         if np.isnan(self.low) or np.isnan(self.high):
-            return f"{f.format(scale * self.mean)} (n={self.n}: no interval)"
-        return f"{f.format(scale * self.mean)} [{f.format(scale * self.low)}, {f.format(scale * self.high)}] (n={self.n})"
+            return f"{f(self.mean)} (n={self.n}: no interval)"
+        return f"{f(self.mean)} [{f(self.low)}, {f(self.high)}] (n={self.n})"
 
 
 def mean_interval(per_seed: np.ndarray, level: float = 0.95) -> Interval:

@@ -148,7 +148,8 @@ def answer(a: str, b: str, d: PairedDifference, seeds_planned: int, oracle: bool
     confidence, and on how many of the planned seeds. "Ahead" and "behind" need the 95% interval to
     exclude 0; otherwise the two are "not told apart", whatever the mean says. ``oracle``: ``b`` is ``a``
     on its own past poses and ``a`` the same checkpoint on the true ones."""
-    m, lo, hi = 100 * d.interval.mean, 100 * d.interval.low, 100 * d.interval.high
+    # rounded, + 0.0: a difference of -1e-17 reads "+0.0", not "-0.0"
+    m, lo, hi = (round(100 * x, 1) + 0.0 for x in (d.interval.mean, d.interval.low, d.interval.high))
     n = d.interval.n
     stat = f"{m:+.1f} points [{lo:+.1f}, {hi:+.1f}], P(>0) = {d.prob_positive:.2f}"
     if oracle:

@@ -109,7 +109,7 @@ def _diff(
     mean: float, low: float, high: float, p: float, n: int = 5, p_neg: float | None = None
 ) -> PairedDifference:
     p_neg = 1 - p if p_neg is None else p_neg
-    return PairedDifference(Interval(mean, low, high, n), p, (mean,) * n, p_neg)
+    return PairedDifference(Interval(mean, low, high, n), p, p_neg, (mean,) * n)
 
 
 def test_the_answer_sentence_follows_the_interval_not_the_mean():

@@ -84,8 +84,8 @@ class PairedDifference:
 
     interval: Interval
     prob_positive: float
+    prob_negative: float
     per_seed: tuple[float, ...]
-    prob_negative: float = float("nan")
 
 
 def paired_bootstrap(
@@ -120,6 +120,6 @@ def paired_bootstrap(
     return PairedDifference(
         interval,
         float((replicates > 0).mean()),
-        tuple(float(x) for x in per_seed),
         float((replicates < 0).mean()),
+        tuple(float(x) for x in per_seed),
     )

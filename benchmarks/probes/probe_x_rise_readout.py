@@ -12,6 +12,10 @@ checkpoint's own dataset (frames with a full past, ground-truth past poses, no c
 - how much the action condition moves with the past: the distance between a row's readout for its own
   past and for another row's past (same observation), against the distance between two rows' readouts
   (different observations, each its own past). Near 0: the past poses barely reach the action head.
+- the same for the executed actions themselves (``action_shift_*``): the action head sampled from each
+  condition with one fixed initial noise per row (DDIM, deterministic), the RMS difference over the K
+  executed steps of the chunk and the action dims, in normalised action units. The readout's distance
+  says how far the condition moves; this says how far the arm would.
 
 Usage (from the repository root; each argument a checkpoint's pretrained_model directory, whose
 train_config.json names its dataset):
@@ -23,7 +27,9 @@ train_config.json names its dataset):
 ``--heldout_root <dataset>`` adds the action head's training loss (the policy's own ``forward``, with its
 condition noise, fixed diffusion noise and timesteps) on frames with a full past of the checkpoint's own
 dataset against the same number of frames of another recording (other demos of the same task): a policy
-that leans on a shortcut in its training demos fits them better than it fits others.
+that leans on a shortcut in its training demos fits them better than it fits others. The same on the
+frames without a past (the first ``n_cond_steps`` of each episode: 10 demos give 80 of them, so fewer
+than ``--loss_frames``), where x_rise reads the scene with the base query alone.
 """
 
 from __future__ import annotations
@@ -48,10 +54,13 @@ def load(pretrained: Path) -> tuple[TrainPipelineConfig, object]:
     return cfg, make_dataset(cfg)
 
 
-def frames_with_a_past(dataset, n_frames: int, n_past: int, seed: int = 0) -> list[int]:
-    """Indices of frames at least n_past steps into their episode, evenly over the dataset."""
+def frames_with_a_past(
+    dataset, n_frames: int, n_past: int, seed: int = 0, with_past: bool = True
+) -> list[int]:
+    """Indices of frames at least n_past steps into their episode (``with_past=False``: fewer, the frames
+    that have no past chunk), drawn at random over the dataset."""
     index = dataset.hf_dataset["frame_index"]
-    ok = [i for i, f in enumerate(index) if int(f) >= n_past]
+    ok = [i for i, f in enumerate(index) if (int(f) >= n_past) == with_past]
     g = torch.Generator().manual_seed(seed)
     return [ok[i] for i in torch.randperm(len(ok), generator=g)[:n_frames].tolist()]
 
@@ -90,6 +99,17 @@ def attention_stats(layer, query: torch.Tensor, memory, pos, padding_mask) -> tu
     tokens = (~padding_mask).sum(-1).float()  # (B,)
     frac = (entropy / tokens.log().unsqueeze(-1)).mean().item()
     return frac, entropy.exp().mean().item(), tokens.mean().item()
+
+
+def executed_actions(policy, cond: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """(B, d) conditions, (B, H, A) initial noise -> the (B, K, A) executed steps, normalised units."""
+    start = policy.config.n_obs_steps - 1
+    return policy.action_head.sample(cond, noise=noise)[:, start : start + policy.config.n_action_steps]
+
+
+def rms_shift(a: torch.Tensor, b: torch.Tensor) -> float:
+    """(B, K, A) each -> RMS over steps and dims of a - b, averaged over rows."""
+    return (a - b).pow(2).mean(dim=(1, 2)).sqrt().mean().item()
 
 
 @torch.no_grad()
@@ -132,10 +152,25 @@ def probe(policy, batch: dict, label: str) -> dict:
         out[f"attn_effective_tokens_{name}"] = eff
         out["tokens"] = tokens
     out["base_shift_other_row"] = (r_base - r_base.roll(1, dims=0)).norm(dim=-1).mean().item()
+    # one initial noise per row, the same for every condition of that row
+    head = policy.action_head
+    noise = torch.randn(
+        (learned.shape[0], head.chunk_length, head.dim), generator=torch.Generator().manual_seed(0)
+    )
+    a_base = executed_actions(policy, r_base, noise)
+    out["action_shift_base_other_row"] = rms_shift(
+        a_base, executed_actions(policy, r_base.roll(1, dims=0), noise)
+    )
     if x is not None:
         out["readout_shift_other_past"] = (r_own - r_other).norm(dim=-1).mean().item()
         out["readout_shift_other_row"] = (r_own - r_own.roll(1, dims=0)).norm(dim=-1).mean().item()
         out["cos_conditioned_vs_base"] = torch.cosine_similarity(r_own, r_base, dim=-1).mean().item()
+        a_own = executed_actions(policy, r_own, noise)
+        out["action_shift_other_past"] = rms_shift(a_own, executed_actions(policy, r_other, noise))
+        out["action_shift_other_row"] = rms_shift(
+            a_own, executed_actions(policy, r_own.roll(1, dims=0), noise)
+        )
+        out["action_shift_vs_base"] = rms_shift(a_own, a_base)
     return out
 
 
@@ -179,6 +214,14 @@ def main() -> None:
                 )
                 out.update(heldout=args.heldout_root.name, action_loss_own=own, action_loss_heldout=other)
                 out["action_loss_heldout_over_own"] = other / own
+                # the first frames of each episode, where the policy has no past and uses the base readout
+                own = action_loss(
+                    policy, pre, dataset, frames_with_a_past(dataset, args.loss_frames, n_past, 1, False)
+                )
+                other = action_loss(
+                    policy, pre, heldout, frames_with_a_past(heldout, args.loss_frames, n_past, 1, False)
+                )
+                out.update(action_loss_no_past_own=own, action_loss_no_past_heldout=other)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}))
 
 

@@ -29,7 +29,9 @@ condition noise, fixed diffusion noise and timesteps) on frames with a full past
 dataset against the same number of frames of another recording (other demos of the same task): a policy
 that leans on a shortcut in its training demos fits them better than it fits others. The same on the
 frames without a past (the first ``n_cond_steps`` of each episode: 10 demos give 80 of them, so fewer
-than ``--loss_frames``), where x_rise reads the scene with the base query alone.
+than ``--loss_frames``), where x_rise reads the scene with the base query alone. ``denoise_*``: the same
+frames' denoising error with the same noise and timesteps for every policy (``denoising_error``), the
+figure to compare between a rise and an x_rise checkpoint.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import torch
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.factory import make_dataset
 from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.constants import ACTION
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_ximitator.core.conditions import READOUT_QUERIES
@@ -75,6 +78,46 @@ def action_loss(policy, pre, dataset, frames: list[int], batch_size: int = 32, s
         loss, info = policy.forward(batch)
         losses.append(info.get("loss_action", loss.item()))
     return sum(losses) / len(losses)
+
+
+@torch.no_grad()
+def denoising_error(
+    policy, pre, dataset, frames: list[int], batch_size: int = 32, n_levels: int = 10
+) -> float:
+    """The action head's denoising error on ``frames``, the same draws for every policy: each row's
+    target chunk noised with one fixed noise (seeded by batch) at ``n_levels`` timesteps spread over the
+    schedule, no condition noise, padded steps left out. ``action_loss`` goes through the policy's own
+    ``forward``, whose draws depend on the policy (x_rise draws condition noise first); this does not, so
+    its figures compare a rise checkpoint with an x_rise one on the same frames."""
+    head = policy.action_head
+    steps = head.scheduler.config.num_train_timesteps
+    levels = torch.linspace(0, steps - 1, n_levels).round().long()
+    x = getattr(policy, "interaction", None)
+    total, rows = 0.0, 0
+    for b, start in enumerate(range(0, len(frames), batch_size)):
+        batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
+        readouts = policy.encode(batch)
+        if x is not None:
+            chunks = policy.split_training_batch(batch, mask_padding=True)
+            has_past, _ = x.gate(chunks.has_past, training=False)
+            cond = x.action_condition(readouts, chunks.past_poses, has_past)
+            target, valid = chunks.target_actions, chunks.valid_actions
+        else:
+            cond = policy.base_condition(readouts)
+            target, valid = batch[ACTION], ~batch[f"{ACTION}_is_pad"]
+        if head.dim != target.shape[-1]:
+            raise ValueError(f"the action head denoises {head.dim} dims, the target has {target.shape[-1]}")
+        noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(b))
+        mask = valid.unsqueeze(-1).to(target.dtype)
+        err = torch.zeros(target.shape[0])
+        for t in levels:
+            ts = torch.full((target.shape[0],), int(t), dtype=torch.long)
+            pred = head.unet(head.scheduler.add_noise(target, noise, ts), ts, global_cond=cond)
+            goal = target if head.config.prediction_type == "sample" else noise
+            err += ((pred - goal) ** 2 * mask).sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * target.shape[-1])
+        total += (err / len(levels)).sum().item()
+        rows += target.shape[0]
+    return total / rows
 
 
 def collate(items: list[dict]) -> dict:
@@ -222,6 +265,10 @@ def main() -> None:
                     policy, pre, heldout, frames_with_a_past(heldout, args.loss_frames, n_past, 1, False)
                 )
                 out.update(action_loss_no_past_own=own, action_loss_no_past_heldout=other)
+                for name, past in (("", True), ("_no_past", False)):
+                    for where, data in (("own", dataset), ("heldout", heldout)):
+                        frames = frames_with_a_past(data, args.loss_frames, n_past, 1, past)
+                        out[f"denoise{name}_{where}"] = denoising_error(policy, pre, data, frames)
             print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}))
 
 

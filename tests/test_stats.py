@@ -13,6 +13,7 @@ from lerobot_ximitator.stats import (
     PairedDifference,
     mean_interval,
     paired_bootstrap,
+    pooled_paired_bootstrap,
     wilson_interval,
 )
 
@@ -80,9 +81,56 @@ def test_paired_bootstrap_rejects_unpaired_shapes():
         paired_bootstrap(np.ones((2, 10)), np.ones((2, 9)))
 
 
+def test_pooled_bootstrap_of_one_task_is_the_paired_bootstrap():
+    rng = np.random.default_rng(3)
+    a, b = rng.integers(0, 2, (4, 30)), rng.integers(0, 2, (4, 30))
+    pooled, one = pooled_paired_bootstrap([(a, b)]), paired_bootstrap(a, b)
+    # the same draws: the same interval and probabilities; per_seed holds the one task's mean
+    assert (pooled.interval, pooled.prob_positive, pooled.prob_negative) == (
+        one.interval,
+        one.prob_positive,
+        one.prob_negative,
+    )
+    assert pooled.per_seed == pytest.approx((one.interval.mean,))
+
+
+def test_pooled_bootstrap_weighs_tasks_alike_and_resamples_them_apart():
+    # task A: 2 seeds, a wins every episode (+1); task B: 5 seeds, a tie everywhere (0). Each task weighs
+    # the same, so the pooled difference is 0.5, not the seed-weighted 2/7; and since the tasks are fixed
+    # strata, every replicate is exactly 0.5 (a bootstrap over the pooled seeds would spread from 0 to 1)
+    a_task = (np.ones((2, 10)), np.zeros((2, 10)))
+    b_task = (np.ones((5, 8)), np.ones((5, 8)))
+    d = pooled_paired_bootstrap([a_task, b_task])
+    assert (d.interval.mean, d.interval.low, d.interval.high) == (0.5, 0.5, 0.5)
+    assert d.per_seed == (1.0, 0.0) and d.interval.n == 2 and d.prob_positive == 1.0
+    with pytest.raises(ValueError, match="per task two"):
+        pooled_paired_bootstrap([a_task, (np.ones((2, 10)), np.ones((3, 10)))])
+    with pytest.raises(ValueError, match="at least one task"):
+        pooled_paired_bootstrap([])
+
+
+def test_comparison_tables_pool_the_tasks_once_every_task_has_a_pair():
+    def cells(task, variant, successes, seeds=(0, 1)):
+        return [{"task": task, "variant": variant, "seed": s, "successes": successes} for s in seeds]
+
+    cfg = _cfg(tasks=["reach-v3", "push-v3"], compare=[["x_dp3", "dp3"]])
+    rows = cells("reach-v3", "x_dp3", [1, 1, 1, 1]) + cells("reach-v3", "dp3", [0, 0, 0, 0])
+    rows += cells("push-v3", "x_dp3", [1, 0, 1, 0])
+    assert "over all tasks" not in comparison_tables(rows, cfg)  # push-v3 has no dp3 cell yet
+    rows += cells("push-v3", "dp3", [1, 0, 1, 0])
+    text = comparison_tables(rows, cfg)
+    assert (
+        "### over all tasks" in text
+        and "| x_dp3 - dp3 | 50.0 [50.0, 50.0] (n=2), P(>0) = 1.00 | +100.0, +0.0 |" in text
+    )
+    assert "**x_dp3 beats dp3** by 50.0 points" in text.split("### over all tasks")[1]
+    assert "over all tasks" not in comparison_tables(rows, _cfg(compare=[["x_dp3", "dp3"]]))  # one task
+
+
 def _cfg(**kw) -> ReproduceConfig:
     variants = [VariantSpec("x_dp3", "x_dp3"), VariantSpec("dp3", "dp3")]
-    return ReproduceConfig(name="t", tasks=["reach-v3"], variants=variants, seeds=[0, 1], **kw)
+    kw.setdefault("tasks", ["reach-v3"])
+    return ReproduceConfig(name="t", variants=variants, seeds=[0, 1], **kw)
 
 
 def test_comparison_tables_report_pairs_and_the_oracle():

@@ -13,6 +13,7 @@ intervals here account for both:
 * :func:`paired_bootstrap`: the mean over seeds of the per-seed difference between two variants, with
   a percentile interval from a two-level bootstrap: resample the seeds, then within each resampled
   seed the episodes, keeping the pairing (the same episode indices for both variants);
+* :func:`pooled_paired_bootstrap`: that difference averaged over tasks, each task resampled on its own;
 * :func:`wilson_interval`: the interval of one pooled binomial rate.
 """
 
@@ -108,17 +109,61 @@ def paired_bootstrap(
         raise ValueError(
             f"paired_bootstrap needs two (seeds, episodes) arrays of one shape, got {a.shape}, {b.shape}"
         )
-    n_seeds, n_episodes = a.shape
     diff = a - b  # (S, E): the pairing is kept by resampling columns of this one array
     per_seed = diff.mean(axis=1)
+    replicates = _replicates(diff, samples, np.random.default_rng(seed))
+    return _difference(float(per_seed.mean()), replicates, level, a.shape[0], per_seed)
+
+
+def pooled_paired_bootstrap(
+    groups: list[tuple[np.ndarray, np.ndarray]], samples: int = 10_000, level: float = 0.95, seed: int = 0
+) -> PairedDifference:
+    """The paired difference ``a - b`` averaged over several tasks, each task weighing the same.
+
+    Each task's mean per-seed difference is computed as in :func:`paired_bootstrap`, and the pooled
+    difference is their mean. The bootstrap is stratified: every replicate resamples each task's seeds and
+    episodes on its own (the tasks are fixed, not drawn), then averages the tasks' replicate means.
+
+    Args:
+        groups: per task, the (S_t, E_t) 0/1 successes of the two variants (seeds and episode counts may
+            differ between tasks).
+        samples, level, seed: as in :func:`paired_bootstrap`; one task gives exactly its result.
+    Returns:
+        the pooled mean difference with its interval (``n``: the fewest seeds of any task), the bootstrap
+        probabilities of > 0 and < 0, and in ``per_seed`` each task's mean difference, in order.
+    """
+    if not groups:
+        raise ValueError("pooled_paired_bootstrap needs at least one task")
     rng = np.random.default_rng(seed)
+    task_means, task_replicates = [], []
+    for a, b in groups:
+        a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        if a.shape != b.shape or a.ndim != 2 or a.size == 0:
+            raise ValueError(
+                "pooled_paired_bootstrap needs per task two (seeds, episodes) arrays of one shape, got "
+                f"{a.shape}, {b.shape}"
+            )
+        task_means.append(float((a - b).mean(axis=1).mean()))
+        task_replicates.append(_replicates(a - b, samples, rng))
+    replicates = np.mean(task_replicates, axis=0)
+    n = min(np.asarray(a).shape[0] for a, _ in groups)
+    return _difference(float(np.mean(task_means)), replicates, level, n, np.array(task_means))
+
+
+def _replicates(diff: np.ndarray, samples: int, rng: np.random.Generator) -> np.ndarray:
+    """(samples,) bootstrap means of an (S, E) difference array: seeds resampled, then episodes within each."""
+    n_seeds, n_episodes = diff.shape
     seeds = rng.integers(0, n_seeds, size=(samples, n_seeds))
     episodes = rng.integers(0, n_episodes, size=(samples, n_seeds, n_episodes))
-    replicates = diff[seeds[..., None], episodes].mean(axis=(1, 2))
+    return diff[seeds[..., None], episodes].mean(axis=(1, 2))
+
+
+def _difference(
+    mean: float, replicates: np.ndarray, level: float, n: int, per_seed: np.ndarray
+) -> PairedDifference:
     lo, hi = np.quantile(replicates, [0.5 - level / 2, 0.5 + level / 2])
-    interval = Interval(float(per_seed.mean()), float(lo), float(hi), n_seeds)
     return PairedDifference(
-        interval,
+        Interval(mean, float(lo), float(hi), n),
         float((replicates > 0).mean()),
         float((replicates < 0).mean()),
         tuple(float(x) for x in per_seed),

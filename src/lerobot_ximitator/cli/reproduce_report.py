@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lerobot_ximitator.stats import PairedDifference, mean_interval, paired_bootstrap
+from lerobot_ximitator.stats import PairedDifference, mean_interval, paired_bootstrap, pooled_paired_bootstrap
 
 if TYPE_CHECKING:
     from lerobot_ximitator.cli.reproduce import ReproduceConfig
@@ -140,7 +140,40 @@ def comparison_tables(rows: list[dict], cfg: ReproduceConfig) -> str:
             lines.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
             answers.append(answer(a, b, d, len(cfg.seeds), oracle=oracle))
         lines += ["", *(f"- {s}" for s in answers), ""] if answers else [""]
+    if len(cfg.tasks) > 1:
+        lines += _pooled_comparisons(rows, cfg)
     return "\n".join(lines)
+
+
+def _pooled_comparisons(rows: list[dict], cfg: ReproduceConfig) -> list[str]:
+    """The ``compare`` pairs and oracle gains averaged over the protocol's tasks (each task weighs the
+    same; a stratified bootstrap, :func:`pooled_paired_bootstrap`). A pair is left out until every task
+    has a seed done for both sides."""
+    pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
+    pairs += [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
+    table, answers = [], []
+    for a, b, key_a, key_b in pairs:
+        groups = []
+        for task in cfg.tasks:
+            ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
+            seeds = sorted(set(ma) & set(mb))
+            if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
+                break
+            groups.append((np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds])))
+        else:
+            d = pooled_paired_bootstrap(groups)
+            oracle = key_a == "oracle_successes"
+            label = f"{a} with true past poses - {a}" if oracle else f"{a} - {b}"
+            per = ", ".join(f"{100 * x:+.1f}" for x in d.per_seed)
+            table.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
+            answers.append(answer(a, b, d, len(cfg.seeds), oracle=oracle))
+    if not table:
+        return []
+    return ["### over all tasks", "",
+            f"Each difference averaged over the {len(cfg.tasks)} tasks, each task weighing the same; the bootstrap "
+            "resamples each task's seeds and episodes on its own. n: the fewest seeds of any task.", "",
+            "| | mean [95% interval] | per task |", "|---|---|---|", *table, "",
+            *(f"- {s}" for s in answers), ""]  # fmt: skip
 
 
 def answer(a: str, b: str, d: PairedDifference, seeds_planned: int, oracle: bool = False) -> str:

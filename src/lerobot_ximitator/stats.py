@@ -127,7 +127,8 @@ def pooled_paired_bootstrap(
     Args:
         groups: per task, the (S_t, E_t) 0/1 successes of the two variants (seeds and episode counts may
             differ between tasks).
-        samples, level, seed: as in :func:`paired_bootstrap`; one task gives exactly its result.
+        samples, level, seed: as in :func:`paired_bootstrap`; one task gives exactly its interval and
+            probabilities.
     Returns:
         the pooled mean difference with its interval (``n``: the fewest seeds of any task), the bootstrap
         probabilities of > 0 and < 0, and in ``per_seed`` each task's mean difference, in order.

@@ -76,6 +76,33 @@ def test_pose_head_is_lighter_than_dp3_action_head():
     assert n_pose < n_action / 3
 
 
+def test_head_loss_on_given_noise_and_timesteps_is_the_same_draw_every_call():
+    """The probes compare two checkpoints' denoising error on equal draws: with ``noise`` and
+    ``timesteps`` given, the loss must not depend on the global RNG, and must be the MSE at those draws."""
+    from common import small_head
+
+    from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
+
+    torch.manual_seed(0)
+    head = DiffusionChunkHead(3, 8, 16, small_head()).eval()
+    target, cond = torch.randn(4, 8, 3), torch.randn(4, 16)
+    noise, t = torch.randn(4, 8, 3), torch.tensor([0, 10, 50, 99])
+    valid = torch.ones(4, 8, dtype=torch.bool)
+    valid[1, 5:] = False
+    with torch.no_grad():
+        torch.manual_seed(1)
+        first = head.loss(target, cond, valid, noise=noise, timesteps=t)
+        torch.manual_seed(2)
+        again = head.loss(target, cond, valid, noise=noise, timesteps=t)
+        drawn = head.loss(target, cond, valid)
+        pred = head.unet(head.scheduler.add_noise(target, noise, t), t, global_cond=cond)
+    goal = target if head.config.prediction_type == "sample" else noise
+    mask = valid.unsqueeze(-1).float()
+    by_hand = ((pred - goal) ** 2 * mask).sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * 3)
+    assert torch.equal(first, again) and torch.allclose(first, by_hand, atol=1e-6)
+    assert not torch.allclose(first, drawn)  # without them it draws its own
+
+
 def test_trailing_spacing_starts_every_sampler_from_the_last_training_timestep():
     """One "trailing" step is the x0 prediction from pure noise at t = T-1 (x_act's pose head); with
     diffusers' default "leading" spacing one step would run the model at t = 0 on pure noise."""

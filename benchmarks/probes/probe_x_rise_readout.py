@@ -108,13 +108,10 @@ def denoising_error(
         if head.dim != target.shape[-1]:
             raise ValueError(f"the action head denoises {head.dim} dims, the target has {target.shape[-1]}")
         noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(b))
-        mask = valid.unsqueeze(-1).to(target.dtype)
-        err = torch.zeros(target.shape[0])
-        for t in levels:
-            ts = torch.full((target.shape[0],), int(t), dtype=torch.long)
-            pred = head.unet(head.scheduler.add_noise(target, noise, ts), ts, global_cond=cond)
-            goal = target if head.config.prediction_type == "sample" else noise
-            err += ((pred - goal) ** 2 * mask).sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * target.shape[-1])
+        err = sum(
+            head.loss(target, cond, valid, noise=noise, timesteps=torch.full((target.shape[0],), int(t)))
+            for t in levels
+        )
         total += (err / len(levels)).sum().item()
         rows += target.shape[0]
     return total / rows

@@ -125,48 +125,57 @@ def comparison_tables(rows: list[dict], cfg: ReproduceConfig) -> str:
                 per_seed = np.array([np.mean(m[s]) for s in sorted(m)])
                 per = ", ".join(f"{100 * x:.0f}" for x in per_seed)
                 lines.append(f"| {v.name} | {mean_interval(per_seed).format()} | {per} |")
-        pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
-        pairs += [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
         answers = []
-        for a, b, key_a, key_b in pairs:
-            ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
-            seeds = sorted(set(ma) & set(mb))
-            if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
+        for a, b, key_a, key_b in _pairs(cfg):
+            paired = _paired_matrices(rows, task, a, b, key_a, key_b)
+            if paired is None:
                 continue
-            d = paired_bootstrap(np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds]))
-            oracle = key_a == "oracle_successes"
-            label = f"{a} with true past poses - {a}" if oracle else f"{a} - {b}"
-            per = ", ".join(f"{100 * x:+.0f}" for x in d.per_seed)
-            lines.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
-            answers.append(answer(a, b, d, len(cfg.seeds), oracle=oracle))
+            d = paired_bootstrap(*paired)
+            lines.append(_difference_row(a, b, key_a, d, digits=0))
+            answers.append(answer(a, b, d, len(cfg.seeds), oracle=key_a == "oracle_successes"))
         lines += ["", *(f"- {s}" for s in answers), ""] if answers else [""]
     if len(cfg.tasks) > 1:
         lines += _pooled_comparisons(rows, cfg)
     return "\n".join(lines)
 
 
+def _pairs(cfg: ReproduceConfig) -> list[tuple[str, str, str, str]]:
+    """``(a, b, key_a, key_b)`` of each difference to report: the ``compare`` pairs on their own
+    successes, then each oracle variant on the true past poses against itself on its own."""
+    pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
+    return pairs + [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
+
+
+def _paired_matrices(
+    rows: list[dict], task: str, a: str, b: str, key_a: str, key_b: str
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The (S, E) successes of ``a`` and ``b`` on the seeds done for both in ``task``; None when there is
+    no such seed, or the cells' episode counts differ."""
+    ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
+    seeds = sorted(set(ma) & set(mb))
+    if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
+        return None
+    return np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds])
+
+
+def _difference_row(a: str, b: str, key_a: str, d: PairedDifference, digits: int) -> str:
+    label = f"{a} with true past poses - {a}" if key_a == "oracle_successes" else f"{a} - {b}"
+    per = ", ".join(f"{100 * x:+.{digits}f}" for x in d.per_seed)
+    return f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |"
+
+
 def _pooled_comparisons(rows: list[dict], cfg: ReproduceConfig) -> list[str]:
     """The ``compare`` pairs and oracle gains averaged over the protocol's tasks (each task weighs the
     same; a stratified bootstrap, :func:`pooled_paired_bootstrap`). A pair is left out until every task
     has a seed done for both sides."""
-    pairs = [(a, b, "successes", "successes") for a, b in cfg.compare]
-    pairs += [(v, v, "oracle_successes", "successes") for v in cfg.oracle_variants]
     table, answers = [], []
-    for a, b, key_a, key_b in pairs:
-        groups = []
-        for task in cfg.tasks:
-            ma, mb = _episode_matrix(rows, task, a, key_a), _episode_matrix(rows, task, b, key_b)
-            seeds = sorted(set(ma) & set(mb))
-            if not seeds or len({len(ma[s]) for s in seeds} | {len(mb[s]) for s in seeds}) != 1:
-                break
-            groups.append((np.array([ma[s] for s in seeds]), np.array([mb[s] for s in seeds])))
-        else:
-            d = pooled_paired_bootstrap(groups)
-            oracle = key_a == "oracle_successes"
-            label = f"{a} with true past poses - {a}" if oracle else f"{a} - {b}"
-            per = ", ".join(f"{100 * x:+.1f}" for x in d.per_seed)
-            table.append(f"| {label} | {d.interval.format()}, P(>0) = {d.prob_positive:.2f} | {per} |")
-            answers.append(answer(a, b, d, len(cfg.seeds), oracle=oracle))
+    for a, b, key_a, key_b in _pairs(cfg):
+        groups = [_paired_matrices(rows, task, a, b, key_a, key_b) for task in cfg.tasks]
+        if any(g is None for g in groups):
+            continue
+        d = pooled_paired_bootstrap(groups)
+        table.append(_difference_row(a, b, key_a, d, digits=1))  # per task, not per seed
+        answers.append(answer(a, b, d, len(cfg.seeds), oracle=key_a == "oracle_successes"))
     if not table:
         return []
     return ["### over all tasks", "",

@@ -157,7 +157,13 @@ class DiffusionChunkHead(nn.Module):
         self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
     def loss(
-        self, target: Tensor, cond: Tensor, valid: Tensor | None = None, per_dim: bool = False
+        self,
+        target: Tensor,
+        cond: Tensor,
+        valid: Tensor | None = None,
+        per_dim: bool = False,
+        noise: Tensor | None = None,
+        timesteps: Tensor | None = None,
     ) -> Tensor:
         """Denoising MSE.
 
@@ -166,13 +172,19 @@ class DiffusionChunkHead(nn.Module):
             cond: (B, cond_dim).
             valid: optional (B, T) bool, False for steps to leave out of the loss (padding).
             per_dim: return the loss of each dimension (B, dim) instead of their mean.
+            noise: optional (B, T, dim) noise to add (default: drawn); with ``timesteps``, the loss of two
+                checkpoints on the same draws (the diagnostics' probes).
+            timesteps: optional (B,) long training timesteps (default: drawn uniformly).
         Returns:
             (B,) per-sample loss (mean over valid steps and dims), or (B, dim) with ``per_dim``.
         """
-        noise = torch.randn_like(target)
-        t = torch.randint(
-            0, self.scheduler.config.num_train_timesteps, (target.shape[0],), device=target.device
-        )
+        if noise is None:
+            noise = torch.randn_like(target)
+        t = timesteps
+        if t is None:
+            t = torch.randint(
+                0, self.scheduler.config.num_train_timesteps, (target.shape[0],), device=target.device
+            )
         noisy = self.scheduler.add_noise(target, noise, t)
         pred = self.unet(noisy, t, global_cond=cond)
         goal = target if self.config.prediction_type == "sample" else noise

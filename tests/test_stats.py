@@ -179,7 +179,9 @@ def test_the_answer_sentence_follows_the_interval_not_the_mean():
     assert "= +0.0 points" in answer("x_dp3", "dp3", _diff(-1e-17, -0.05, 0.05, 0.5), 5)  # not "-0.0"
     assert Interval(-1e-17, -0.05, 0.05, 3).format() == "0.0 [-5.0, 5.0] (n=3)"
     # one discordant episode: no replicate above 0, but most tie rather than fall below: no lean
-    assert "neither is ahead" in answer("x_dp3", "dp3", _diff(-0.02, -0.06, 0.0, 0.0, p_neg=0.64), 5)
+    assert "neither is ahead with bootstrap probability 0.9 or more (P(<0) = 0.64)" in answer(
+        "x_dp3", "dp3", _diff(-0.02, -0.06, 0.0, 0.0, p_neg=0.64), 5
+    )
     assert "seeds done" not in tie  # all planned seeds in: the protocol's answer
     partial = answer("x_dp3", "dp3", _diff(0.10, 0.02, 0.20, 0.99, n=2), 5)
     assert partial.endswith("2 of 5 seeds done: not the protocol's answer yet.")

@@ -216,7 +216,7 @@ def answer(a: str, b: str, d: PairedDifference, seeds_planned: int, oracle: bool
         elif p_neg >= 0.9:
             lean = f"; the bootstrap puts {b} ahead with probability {p_neg:.2f}"
         else:
-            lean = "; neither is ahead with any confidence"
+            lean = f"; neither is ahead with bootstrap probability 0.9 or more (P(<0) = {p_neg:.2f})"
         text = f"**{a} and {b} are not told apart** ({a} - {b} = {stat}: the 95% interval holds 0{lean})."
     if n == 1:
         text += " One seed: the interval counts the episodes only, not the spread between training seeds."

@@ -1,0 +1,140 @@
+"""How a door-open episode goes in closed loop: the door's angle and the hand's distance to the handle per step.
+
+MetaWorld's shaped reward (``max_rewards`` in ``eval_info.json``) cannot say how far a door turned: its
+grasp term alone reaches 2.3 with the door shut. This runs a cell's evaluation again, the stock
+``lerobot-eval`` with the runner's arguments (the same env seeds from 1000, batch of 5, ``--seed=1000``),
+in one process (``--eval.use_async_envs=false``: the same physics and policy batches, so the same
+episodes), and logs from the simulator at every step the door joint's angle and the distance from the
+hand (tcp) to the handle. It checks that its successes equal the cell's ``result.json``, so the logged
+episodes are the cell's. Per episode:
+
+- ``max_angle_deg`` and ``step_of_max``: how far the door turned, and when (episodes last 200 steps
+  unless they succeed: the handle within 8 cm of its goal along x, reached near 80 degrees);
+- ``onset_step``: the first step with the door past 2 degrees;
+- ``hand_to_handle_cm`` at the step of the maximum angle and at the episode's last step, and
+  ``min_hand_to_handle_cm`` over the episode: an episode that turned the door and then let go ends with
+  the hand far from the handle; one that holds on and stalls ends with it near.
+
+Prints one JSON line per episode and a summary line; ``--out`` also writes the per-step series.
+
+    MUJOCO_GL=egl OMP_NUM_THREADS=1 .venv/bin/python benchmarks/probes/probe_door_rollout.py \\
+        <run>/cells/door-open-v3/x_rise/seed1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
+
+EPISODES: list[dict] = []
+_CURRENT: dict[int, dict | None] = {}  # id(env) -> the episode it is running
+
+
+def _log(env: XMetaWorldEnv, raw: np.ndarray) -> None:
+    episode = _CURRENT.get(id(env))
+    if episode is None:
+        return
+    angle = -float(env.sim.data.joint("doorjoint").qpos[0])  # the door opens towards negative qpos
+    episode["angle_deg"].append(round(float(np.degrees(angle)), 3))
+    episode["hand_to_handle_cm"].append(round(100 * float(np.linalg.norm(raw[:3] - raw[4:7])), 2))
+
+
+def _instrument() -> None:
+    reset_sim, step_sim = XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim
+
+    def logged_reset(self, seed):
+        raw = reset_sim(self, seed)
+        if seed is None:  # not an evaluation episode (lerobot resets every episode with its seed)
+            _CURRENT[id(self)] = None
+            return raw
+        episode = {"seed": int(seed), "angle_deg": [], "hand_to_handle_cm": [], "success": False}
+        EPISODES.append(episode)
+        _CURRENT[id(self)] = episode
+        _log(self, raw)
+        return raw
+
+    def logged_step(self, action):
+        raw, reward, success = step_sim(self, action)
+        _log(self, raw)
+        episode = _CURRENT.get(id(self))
+        if episode is not None:
+            episode["success"] |= success
+        return raw, reward, success
+
+    XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim = logged_reset, logged_step
+
+
+def summarise(episode: dict) -> dict:
+    angle, dist = np.asarray(episode["angle_deg"]), np.asarray(episode["hand_to_handle_cm"])
+    peak = int(angle.argmax())
+    moved = np.nonzero(angle > 2.0)[0]
+    return {
+        "seed": episode["seed"],
+        "success": episode["success"],
+        "steps": len(angle) - 1,
+        "max_angle_deg": round(float(angle.max()), 1),
+        "step_of_max": peak,
+        "onset_step": int(moved[0]) if len(moved) else None,
+        "hand_to_handle_cm_at_max": round(float(dist[peak]), 1),
+        "hand_to_handle_cm_last": round(float(dist[-1]), 1),
+        "min_hand_to_handle_cm": round(float(dist.min()), 1),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("cell", type=Path, help="<run>/cells/<task>/<variant>/seed<N> (train/ and result.json)")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--out", type=Path, help="write every episode's per-step series here (JSON)")
+    args = ap.parse_args()
+
+    _instrument()
+    from lerobot.scripts import lerobot_eval
+
+    pretrained = args.cell / "train" / "checkpoints" / "last" / "pretrained_model"
+    task = json.loads((args.cell / "result.json").read_text())["task"]
+    with tempfile.TemporaryDirectory() as tmp:
+        sys.argv = ["lerobot-eval", f"--policy.path={pretrained}", "--policy.device=cpu",
+                    "--env.type=x_metaworld", f"--env.task={task}", f"--eval.n_episodes={args.episodes}",
+                    "--eval.batch_size=5", "--eval.use_async_envs=false", "--seed=1000",
+                    f"--output_dir={tmp}/eval"]  # fmt: skip
+        lerobot_eval.main()
+    episodes = sorted(EPISODES, key=lambda e: e["seed"])
+    rows = [summarise(e) for e in episodes]
+    for row in rows:
+        print(json.dumps(row))
+    cell = json.loads((args.cell / "result.json").read_text())
+    logged = [int(r["success"]) for r in rows]
+    same = logged == cell["successes"][: len(logged)]
+    failed = [r for r in rows if not r["success"]]
+    moved = [r for r in failed if r["onset_step"] is not None]
+    summary = {
+        "cell": str(args.cell), "episodes": len(rows), "successes": sum(logged),
+        "same_successes_as_the_cell": same, "failed": len(failed), "failed_door_moved": len(moved),
+        "failed_moved_median_max_angle_deg": statistics.median(r["max_angle_deg"] for r in moved) if moved else None,
+        "failed_moved_median_hand_to_handle_cm_last": (
+            statistics.median(r["hand_to_handle_cm_last"] for r in moved) if moved else None),
+        "failed_moved_median_steps_onset_to_max": (
+            statistics.median(r["step_of_max"] - r["onset_step"] for r in moved) if moved else None),
+        "succeeded_median_max_angle_deg": (
+            statistics.median(r["max_angle_deg"] for r in rows if r["success"]) if sum(logged) else None),
+    }  # fmt: skip
+    print(json.dumps({"summary": summary}))
+    if args.out is not None:
+        args.out.write_text(json.dumps(episodes))
+    if not same:
+        raise SystemExit(
+            "the logged episodes' successes differ from the cell's result.json: not its episodes"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -70,6 +70,16 @@ def test_pose_eval_x_rise(checkpoints, tmp_path):
     result = json.loads((pose / "pose_errors.json").read_text())
     assert [ep["seed"] for ep in result["episodes"]] == [5, 6]
     assert all(ep["steps"] == len(ep["trans_cm"]) > 1 for ep in result["episodes"])
+    # --seed seeds the policy's sampling as lerobot-eval's does: a process that drew random numbers first
+    # gives the same episodes
+    again = tmp_path / "again"
+    args = [f"--policy.path={checkpoints['x_rise']}", "--policy.device=cpu", *env_args("xyz"), "--eval.n_episodes=2",
+            "--eval.batch_size=2", "--seed=5", f"--output_dir={again}"]  # fmt: skip
+    code = ("import sys, torch; torch.randn(100); sys.argv = ['pose-eval', *sys.argv[1:]]; "
+            "from lerobot_ximitator.cli.pose_eval import main; main()")  # fmt: skip
+    run([str(BIN / "python"), "-c", code, *args])
+    second = json.loads((again / "pose_errors.json").read_text())
+    assert [ep["pred"] for ep in second["episodes"]] == [ep["pred"] for ep in result["episodes"]]
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from lerobot.configs import parser
 from lerobot.configs.eval import EvalPipelineConfig
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.utils.random_utils import set_seed
 from lerobot.utils.utils import init_logging
 
 from lerobot_ximitator.diagnostics import ORACLES, plot_pose_chunks, plot_pose_errors, rollout_pose_errors
@@ -50,6 +51,10 @@ def pose_eval(
 ) -> dict:  # no `from __future__ import annotations`: draccus reads the type
     out_dir = Path(cfg.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.seed is not None:
+        # as lerobot-eval does: the policy's sampling is then a function of --seed, not of whatever drew
+        # random numbers in this process before
+        set_seed(cfg.seed)
     envs = make_env(cfg.env, n_envs=cfg.eval.batch_size, use_async_envs=False)
     env = next(iter(next(iter(envs.values())).values()))
     policy = make_policy(cfg=cfg.policy, env_cfg=cfg.env, rename_map=cfg.rename_map)

@@ -13,7 +13,16 @@ episodes are the cell's. Per episode:
 - ``onset_step``: the first step with the door past 2 degrees;
 - ``hand_to_handle_cm`` at the step of the maximum angle and at the episode's last step, and
   ``min_hand_to_handle_cm`` over the episode: an episode that turned the door and then let go ends with
-  the hand far from the handle; one that holds on and stalls ends with it near.
+  the hand far from the handle; one that holds on and stalls ends with it near (the logged point is the
+  handle's, so even a successful grip stays some 7 cm from it);
+- ``off_expert_*``: how far the executed translation (action dims 0-2, clipped to [-1, 1]) lies from the
+  action MetaWorld's scripted expert, which recorded the demos, would take in the same state (RMS over the
+  three dims, averaged over steps), over the first chunk (steps 0-7, where an X- policy has no past yet),
+  before the door's onset and from it on. On the demos' own states the policies are as close to the
+  expert as each other (``probe_x_rise_phase.py``); here they are on the states they drive themselves into.
+
+``--oracle=gt`` runs the cell's oracle evaluation instead (``lerobot-ximitator-pose-eval --oracle=gt``: the
+simulator's past poses in place of the pose head's) and checks against the cell's ``oracle_successes``.
 
 Prints one JSON line per episode and a summary line; ``--out`` also writes the per-step series.
 
@@ -32,10 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_ximitator.envs.families import MetaWorldFamily
 from lerobot_ximitator.envs.x_metaworld import XMetaWorldEnv
 
 EPISODES: list[dict] = []
 _CURRENT: dict[int, dict | None] = {}  # id(env) -> the episode it is running
+_EXPERT: dict[str, object] = {}  # task -> MetaWorld's scripted expert (stateless: a function of raw obs)
 
 
 def _log(env: XMetaWorldEnv, raw: np.ndarray) -> None:
@@ -47,6 +58,18 @@ def _log(env: XMetaWorldEnv, raw: np.ndarray) -> None:
     episode["hand_to_handle_cm"].append(round(100 * float(np.linalg.norm(raw[:3] - raw[4:7])), 2))
 
 
+def _off_expert(env: XMetaWorldEnv, action: np.ndarray) -> None:
+    """Before a step: the RMS distance of the clipped action's translation from the expert's, logged."""
+    episode = _CURRENT.get(id(env))
+    if episode is None:
+        return
+    if _EXPERT.get(env.task) is None:
+        _EXPERT[env.task] = MetaWorldFamily().make_expert(env.task)
+    expert = np.clip(np.asarray(_EXPERT[env.task].get_action(env.raw_obs), dtype=np.float64), -1.0, 1.0)
+    gap = np.clip(action, -1.0, 1.0)[:3] - expert[:3]
+    episode["off_expert"].append(round(float(np.sqrt(np.mean(gap**2))), 4))
+
+
 def _instrument() -> None:
     reset_sim, step_sim = XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim
 
@@ -55,13 +78,15 @@ def _instrument() -> None:
         if seed is None:  # not an evaluation episode (lerobot resets every episode with its seed)
             _CURRENT[id(self)] = None
             return raw
-        episode = {"seed": int(seed), "angle_deg": [], "hand_to_handle_cm": [], "success": False}
+        episode = {"seed": int(seed), "angle_deg": [], "hand_to_handle_cm": [], "off_expert": [],
+                   "success": False}  # fmt: skip
         EPISODES.append(episode)
         _CURRENT[id(self)] = episode
         _log(self, raw)
         return raw
 
     def logged_step(self, action):
+        _off_expert(self, action)
         raw, reward, success = step_sim(self, action)
         _log(self, raw)
         episode = _CURRENT.get(id(self))
@@ -76,6 +101,8 @@ def summarise(episode: dict) -> dict:
     angle, dist = np.asarray(episode["angle_deg"]), np.asarray(episode["hand_to_handle_cm"])
     peak = int(angle.argmax())
     moved = np.nonzero(angle > 2.0)[0]
+    off = np.asarray(episode["off_expert"])  # off[t]: the action taken in the state logged at t
+    onset = int(moved[0]) if len(moved) else len(off)
     return {
         "seed": episode["seed"],
         "success": episode["success"],
@@ -86,6 +113,9 @@ def summarise(episode: dict) -> dict:
         "hand_to_handle_cm_at_max": round(float(dist[peak]), 1),
         "hand_to_handle_cm_last": round(float(dist[-1]), 1),
         "min_hand_to_handle_cm": round(float(dist.min()), 1),
+        "off_expert_first_chunk": round(float(off[:8].mean()), 3),
+        "off_expert_before_onset": round(float(off[:onset].mean()), 3) if onset > 0 else None,
+        "off_expert_from_onset": round(float(off[onset:].mean()), 3) if onset < len(off) else None,
     }
 
 
@@ -94,10 +124,14 @@ def main() -> None:
     ap.add_argument("cell", type=Path, help="<run>/cells/<task>/<variant>/seed<N> (train/ and result.json)")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--out", type=Path, help="write every episode's per-step series here (JSON)")
+    ap.add_argument("--oracle", choices=["gt"], help="the oracle evaluation: the true past poses")
     args = ap.parse_args()
 
     _instrument()
-    from lerobot.scripts import lerobot_eval
+    if args.oracle is None:
+        from lerobot.scripts.lerobot_eval import main as evaluate
+    else:
+        from lerobot_ximitator.cli.pose_eval import main as evaluate
 
     pretrained = args.cell / "train" / "checkpoints" / "last" / "pretrained_model"
     task = json.loads((args.cell / "result.json").read_text())["task"]
@@ -106,24 +140,29 @@ def main() -> None:
                     "--env.type=x_metaworld", f"--env.task={task}", f"--eval.n_episodes={args.episodes}",
                     "--eval.batch_size=5", "--eval.use_async_envs=false", "--seed=1000",
                     f"--output_dir={tmp}/eval"]  # fmt: skip
-        lerobot_eval.main()
+        if args.oracle is not None:
+            sys.argv.remove("--eval.use_async_envs=false")  # the pose eval runs its envs in process anyway
+            sys.argv.append(f"--oracle={args.oracle}")
+        evaluate()
     episodes = sorted(EPISODES, key=lambda e: e["seed"])
     rows = [summarise(e) for e in episodes]
     for row in rows:
         print(json.dumps(row))
     cell = json.loads((args.cell / "result.json").read_text())
     logged = [int(r["success"]) for r in rows]
-    same = logged == cell["successes"][: len(logged)]
+    same = logged == cell["oracle_successes" if args.oracle else "successes"][: len(logged)]
     failed = [r for r in rows if not r["success"]]
     moved = [r for r in failed if r["onset_step"] is not None]
     summary = {
-        "cell": str(args.cell), "episodes": len(rows), "successes": sum(logged),
+        "cell": str(args.cell), "oracle": args.oracle, "episodes": len(rows), "successes": sum(logged),
         "same_successes_as_the_cell": same, "failed": len(failed), "failed_door_moved": len(moved),
         "failed_moved_median_max_angle_deg": statistics.median(r["max_angle_deg"] for r in moved) if moved else None,
         "failed_moved_median_hand_to_handle_cm_last": (
             statistics.median(r["hand_to_handle_cm_last"] for r in moved) if moved else None),
         "failed_moved_median_steps_onset_to_max": (
             statistics.median(r["step_of_max"] - r["onset_step"] for r in moved) if moved else None),
+        **{f"median_{k}": statistics.median(r[k] for r in rows if r[k] is not None)
+           for k in ("off_expert_first_chunk", "off_expert_before_onset")},
         "succeeded_median_max_angle_deg": (
             statistics.median(r["max_angle_deg"] for r in rows if r["success"]) if sum(logged) else None),
     }  # fmt: skip

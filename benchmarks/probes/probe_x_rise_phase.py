@@ -225,6 +225,9 @@ def main() -> None:
     ap.add_argument("--threshold", type=float, default=0.02, help="pose-vector change that counts as moving")
     ap.add_argument("--alphas", type=float, nargs="+", default=[1.0, 0.5, 0.0], help="past speed factors")
     ap.add_argument("--early", type=int, default=16, help="'early' moving frames: this close to the onset")
+    ap.add_argument("--frame_range", type=int, nargs=2, metavar=("FROM", "TO"),
+                    help="only the frames with FROM <= frame_index < TO (e.g. 8 16: the first chunk with a past), "
+                    "with just the errors (no phases, pulls or follows_vision)")  # fmt: skip
     args = ap.parse_args()
     register_third_party_plugins()
     for pretrained in args.checkpoints:
@@ -237,6 +240,18 @@ def main() -> None:
         data = make_dataset(cfg)
         interaction = getattr(policy.config, "interaction", None)
         n_past = interaction.n_cond_steps if interaction is not None else 8  # rise: x_rise's frames
+        if args.frame_range is not None:
+            lo, hi = args.frame_range
+            if lo < n_past:
+                raise SystemExit(f"--frame_range must start at n_past = {n_past} or later (a full past)")
+            index = data.hf_dataset["frame_index"]
+            frames = [i for i, f in enumerate(index) if lo <= int(f) < hi]
+            denoise, executed = per_frame_errors(policy, pre, data, frames)
+            print(json.dumps({"checkpoint": str(pretrained), "policy": policy.name, "data": args.data_root.name,
+                              "frame_range": [lo, hi], "frames": len(frames),
+                              "denoise": round(denoise.mean().item(), 4),
+                              "executed": round(executed.mean().item(), 4)}))  # fmt: skip
+            continue
         frames = frames_with_a_past(data, args.frames, n_past, seed=2)
         phase = phases(data, frames, n_past, policy.config.n_action_steps, args.threshold)
         denoise, executed = per_frame_errors(policy, pre, data, frames)

@@ -37,9 +37,9 @@ control).
 
 ``follows_vision``: on the same frames, which of its two inputs the action follows when they disagree.
 Each frame's past pose chunk is paired with another frame's observation (the batch rolled by one row);
-with d_past = |a(obs_j, past_i) - a(obs_i, past_i)| and d_obs = |a(obs_j, past_i) - a(obs_j, past_j)| (RMS
-over the K executed steps, normalised units, the same initial noise), ``follows_vision`` = d_past /
-(d_past + d_obs), averaged over frames: 1 when the action is the other observation's (it reads the scene),
+with d_own = |a(obs_j, past_i) - a(obs_i, past_i)| and d_other = |a(obs_j, past_i) - a(obs_j, past_j)| (RMS
+over the K executed steps, normalised units, the same initial noise), ``follows_vision`` = d_own /
+(d_own + d_other), averaged over frames: 1 when the action is the other observation's (it reads the scene),
 0 when it is its own past's (it reads the past poses and ignores what it sees). rise and sep_aux: 1.
 
 Usage (from the repository root; each argument a checkpoint's pretrained_model directory, whose
@@ -172,7 +172,7 @@ def pull_ratios(
 
 @torch.no_grad()
 def follows_vision(policy, pre, dataset, frames: list[int], batch_size: int = 32) -> torch.Tensor:
-    """(F,) d_past / (d_past + d_obs) per frame; frame i's other observation is frame i - 1's (cyclic)."""
+    """(F,) d_own / (d_own + d_other) per frame; frame i's other observation is frame i - 1's (cyclic)."""
     head = policy.action_head
     start_step, k = policy.config.n_obs_steps - 1, policy.config.n_action_steps
     x = getattr(policy, "interaction", None)
@@ -199,9 +199,9 @@ def follows_vision(policy, pre, dataset, frames: list[int], batch_size: int = 32
         shape = (conds[0].shape[0], head.chunk_length, head.dim)
         initial = torch.randn(shape, generator=torch.Generator().manual_seed(2000 + b))
         a_own, a_mix, a_other = (head.sample(c, noise=initial)[:, start_step : start_step + k] for c in conds)
-        d_past = (a_mix - a_own).pow(2).mean(dim=(1, 2)).sqrt()
-        d_obs = (a_mix - a_other).pow(2).mean(dim=(1, 2)).sqrt()
-        out.append(d_past / (d_past + d_obs).clamp_min(1e-9))
+        d_own = (a_mix - a_own).pow(2).mean(dim=(1, 2)).sqrt()  # moved away from its own frame's action
+        d_other = (a_mix - a_other).pow(2).mean(dim=(1, 2)).sqrt()  # short of the other frame's action
+        out.append(d_own / (d_own + d_other).clamp_min(1e-9))
     return torch.cat(out)
 
 

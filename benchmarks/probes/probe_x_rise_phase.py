@@ -66,7 +66,7 @@ from lerobot.utils.constants import ACTION
 from lerobot.utils.import_utils import register_third_party_plugins
 
 sys.path.insert(0, str(Path(__file__).parent))
-from probe_x_rise_readout import collate, frames_with_a_past, load  # noqa: E402
+from probe_x_rise_readout import collate, condition_and_target, frames_with_a_past, load  # noqa: E402
 
 from lerobot_ximitator.features import OBJECT_POSE  # noqa: E402
 from lerobot_ximitator.pose import POSE_DIM  # noqa: E402
@@ -102,19 +102,10 @@ def per_frame_errors(
     head = policy.action_head
     levels = torch.linspace(0, head.scheduler.config.num_train_timesteps - 1, n_levels).round().long()
     start_step, k = policy.config.n_obs_steps - 1, policy.config.n_action_steps
-    x = getattr(policy, "interaction", None)
     denoise, executed = [], []
     for b, start in enumerate(range(0, len(frames), batch_size)):
         batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
-        readouts = policy.encode(batch)
-        if x is not None:
-            chunks = policy.split_training_batch(batch, mask_padding=True)
-            has_past, _ = x.gate(chunks.has_past, training=False)
-            cond = x.action_condition(readouts, chunks.past_poses, has_past)
-            target, valid = chunks.target_actions, chunks.valid_actions
-        else:
-            cond = policy.base_condition(readouts)
-            target, valid = batch[ACTION], ~batch[f"{ACTION}_is_pad"]
+        cond, target, valid = condition_and_target(policy, batch, policy.encode(batch))
         g = torch.Generator().manual_seed(b)
         noise = torch.randn(target.shape, generator=g)
         err = sum(
@@ -130,6 +121,12 @@ def per_frame_errors(
     return torch.cat(denoise), torch.cat(executed)
 
 
+def slowed(past: torch.Tensor, alpha: float) -> torch.Tensor:
+    """(B, N, D) past poses -> the same chunk with its motion scaled by alpha about its latest pose."""
+    latest = past[:, -1:]
+    return latest + alpha * (past - latest)
+
+
 @torch.no_grad()
 def pull_ratios(
     policy, pre, dataset, frames: list[int], alphas: tuple[float, ...], action_min, action_max,
@@ -143,27 +140,16 @@ def pull_ratios(
     def raw(a: torch.Tensor) -> torch.Tensor:  # MIN_MAX normalised (B, K, A) -> raw translation (B, K, 3)
         return (a[..., :3] + 1) / 2 * span + action_min[:3]
 
-    x = getattr(policy, "interaction", None)
     out = {alpha: [] for alpha in alphas}
     for b, start in enumerate(range(0, len(frames), batch_size)):
         batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
         readouts = policy.encode(batch)
-        if x is not None:
-            chunks = policy.split_training_batch(batch, mask_padding=True)
-            has_past, _ = x.gate(chunks.has_past, training=False)
-            target, valid = chunks.target_actions, chunks.valid_actions
-        else:
-            target, valid = batch[ACTION], ~batch[f"{ACTION}_is_pad"]
+        _, target, valid = condition_and_target(policy, batch, readouts)
         want = raw(target[:, start_step : start_step + k])
         ok = valid[:, start_step : start_step + k].unsqueeze(-1).float()
         initial = torch.randn(target.shape, generator=torch.Generator().manual_seed(1000 + b))
         for alpha in alphas:
-            if x is not None:
-                latest = chunks.past_poses[:, -1:]
-                past = latest + alpha * (chunks.past_poses - latest)
-                cond = x.action_condition(readouts, past, has_past)
-            else:
-                cond = policy.base_condition(readouts)
+            cond, _, _ = condition_and_target(policy, batch, readouts, past=lambda p, a=alpha: slowed(p, a))
             got = raw(head.sample(cond, noise=initial)[:, start_step : start_step + k])
             ratio = (got * want * ok).sum(dim=(1, 2)) / (want.pow(2) * ok).sum(dim=(1, 2)).clamp_min(1e-9)
             out[alpha].append(ratio)

@@ -80,6 +80,19 @@ def action_loss(policy, pre, dataset, frames: list[int], batch_size: int = 32, s
     return sum(losses) / len(losses)
 
 
+def condition_and_target(policy, batch: dict, readouts, past=None) -> tuple:
+    """The action head's condition for a preprocessed batch and what it should produce: (cond, target
+    (B, H, A), valid (B, H)). An X- policy's condition reads the batch's true past poses (or ``past(poses)``,
+    a changed copy), with no condition noise; a base policy's is its own."""
+    x = getattr(policy, "interaction", None)
+    if x is None:
+        return policy.base_condition(readouts), batch[ACTION], ~batch[f"{ACTION}_is_pad"]
+    chunks = policy.split_training_batch(batch, mask_padding=True)
+    has_past, _ = x.gate(chunks.has_past, training=False)
+    poses = chunks.past_poses if past is None else past(chunks.past_poses)
+    return x.action_condition(readouts, poses, has_past), chunks.target_actions, chunks.valid_actions
+
+
 @torch.no_grad()
 def denoising_error(
     policy, pre, dataset, frames: list[int], batch_size: int = 32, n_levels: int = 10
@@ -92,19 +105,10 @@ def denoising_error(
     head = policy.action_head
     steps = head.scheduler.config.num_train_timesteps
     levels = torch.linspace(0, steps - 1, n_levels).round().long()
-    x = getattr(policy, "interaction", None)
     total, rows = 0.0, 0
     for b, start in enumerate(range(0, len(frames), batch_size)):
         batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
-        readouts = policy.encode(batch)
-        if x is not None:
-            chunks = policy.split_training_batch(batch, mask_padding=True)
-            has_past, _ = x.gate(chunks.has_past, training=False)
-            cond = x.action_condition(readouts, chunks.past_poses, has_past)
-            target, valid = chunks.target_actions, chunks.valid_actions
-        else:
-            cond = policy.base_condition(readouts)
-            target, valid = batch[ACTION], ~batch[f"{ACTION}_is_pad"]
+        cond, target, valid = condition_and_target(policy, batch, policy.encode(batch))
         if head.dim != target.shape[-1]:
             raise ValueError(f"the action head denoises {head.dim} dims, the target has {target.shape[-1]}")
         noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(b))

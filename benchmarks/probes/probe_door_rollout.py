@@ -58,19 +58,21 @@ def _log(env: XMetaWorldEnv, raw: np.ndarray) -> None:
     episode["hand_to_handle_cm"].append(round(100 * float(np.linalg.norm(raw[:3] - raw[4:7])), 2))
 
 
-def _off_expert(env: XMetaWorldEnv, action: np.ndarray) -> None:
-    """Before a step: the RMS distance of the clipped action's translation from the expert's, logged."""
+def _off_expert(env: XMetaWorldEnv, action: np.ndarray) -> np.ndarray | None:
+    """Before a step: the RMS distance of the clipped action's translation from the expert's, logged;
+    returns the expert's action (None outside an evaluation episode)."""
     episode = _CURRENT.get(id(env))
     if episode is None:
-        return
+        return None
     if _EXPERT.get(env.task) is None:
         _EXPERT[env.task] = MetaWorldFamily().make_expert(env.task)
     expert = np.clip(np.asarray(_EXPERT[env.task].get_action(env.raw_obs), dtype=np.float64), -1.0, 1.0)
     gap = np.clip(action, -1.0, 1.0)[:3] - expert[:3]
     episode["off_expert"].append(round(float(np.sqrt(np.mean(gap**2))), 4))
+    return expert
 
 
-def _instrument() -> None:
+def _instrument(expert_drives: bool = False) -> None:
     reset_sim, step_sim = XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim
 
     def logged_reset(self, seed):
@@ -86,7 +88,9 @@ def _instrument() -> None:
         return raw
 
     def logged_step(self, action):
-        _off_expert(self, action)
+        expert = _off_expert(self, action)
+        if expert_drives and expert is not None:
+            action = expert.astype(action.dtype)  # the policy proposes, the expert acts
         raw, reward, success = step_sim(self, action)
         _log(self, raw)
         episode = _CURRENT.get(id(self))
@@ -125,9 +129,13 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--out", type=Path, help="write every episode's per-step series here (JSON)")
     ap.add_argument("--oracle", choices=["gt"], help="the oracle evaluation: the true past poses")
+    ap.add_argument(
+        "--expert_drives", action="store_true",
+        help="step the env with the scripted expert's action; the policy's own is only logged (off_expert)",
+    )  # fmt: skip
     args = ap.parse_args()
 
-    _instrument()
+    _instrument(args.expert_drives)
     if args.oracle is None:
         from lerobot.scripts.lerobot_eval import main as evaluate
     else:
@@ -154,7 +162,7 @@ def main() -> None:
     failed = [r for r in rows if not r["success"]]
     moved = [r for r in failed if r["onset_step"] is not None]
     summary = {
-        "cell": str(args.cell), "oracle": args.oracle, "episodes": len(rows), "successes": sum(logged),
+        "cell": str(args.cell), "oracle": args.oracle, "expert_drives": args.expert_drives, "episodes": len(rows), "successes": sum(logged),
         "same_successes_as_the_cell": same, "failed": len(failed), "failed_door_moved": len(moved),
         "failed_moved_median_max_angle_deg": statistics.median(r["max_angle_deg"] for r in moved) if moved else None,
         "failed_moved_median_hand_to_handle_cm_last": (
@@ -169,7 +177,7 @@ def main() -> None:
     print(json.dumps({"summary": summary}))
     if args.out is not None:
         args.out.write_text(json.dumps(episodes))
-    if not same:
+    if not same and not args.expert_drives:
         raise SystemExit(
             "the logged episodes' successes differ from the cell's result.json: not its episodes"
         )

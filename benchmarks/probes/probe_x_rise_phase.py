@@ -96,16 +96,23 @@ def phases(dataset, frames: list[int], n_past: int, n_exec: int, threshold: floa
 
 @torch.no_grad()
 def per_frame_errors(
-    policy, pre, dataset, frames: list[int], batch_size: int = 32, n_levels: int = 10
+    policy,
+    pre,
+    dataset,
+    frames: list[int],
+    batch_size: int = 32,
+    n_levels: int = 10,
+    read_past: str = "own",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(F,) denoising error and (F,) executed-step RMS error per frame, the same draws for every policy."""
+    """(F,) denoising error and (F,) executed-step RMS error per frame, the same draws for every policy
+    (``read_past``: see ``condition_and_target``)."""
     head = policy.action_head
     levels = torch.linspace(0, head.scheduler.config.num_train_timesteps - 1, n_levels).round().long()
     start_step, k = policy.config.n_obs_steps - 1, policy.config.n_action_steps
     denoise, executed = [], []
     for b, start in enumerate(range(0, len(frames), batch_size)):
         batch = pre(collate([dataset[i] for i in frames[start : start + batch_size]]))
-        cond, target, valid = condition_and_target(policy, batch, policy.encode(batch))
+        cond, target, valid = condition_and_target(policy, batch, policy.encode(batch), read_past=read_past)
         g = torch.Generator().manual_seed(b)
         noise = torch.randn(target.shape, generator=g)
         err = sum(
@@ -211,9 +218,19 @@ def main() -> None:
     ap.add_argument("--threshold", type=float, default=0.02, help="pose-vector change that counts as moving")
     ap.add_argument("--alphas", type=float, nargs="+", default=[1.0, 0.5, 0.0], help="past speed factors")
     ap.add_argument("--early", type=int, default=16, help="'early' moving frames: this close to the onset")
-    ap.add_argument("--frame_range", type=int, nargs=2, metavar=("FROM", "TO"),
-                    help="only the frames with FROM <= frame_index < TO (e.g. 8 16: the first chunk with a past), "
-                    "with just the errors (no phases, pulls or follows_vision)")  # fmt: skip
+    ap.add_argument(
+        "--frame_range",
+        type=int,
+        nargs=2,
+        metavar=("FROM", "TO"),
+        help="only the frames with FROM <= frame_index < TO (e.g. 8 16: the first chunk with a past; "
+        "an X- policy reads frames fewer than n_past steps in with its base query, unless --read_past=all), "
+        "with just the errors (no phases, pulls or follows_vision)",
+    )
+    ap.add_argument("--read_past", choices=["own", "all", "none"], default="own",
+                    help="with --frame_range, which rows an X- policy reads with the query from its past: "
+                    "own (those with a full past, as in training), all (also the first N frames of an episode, "
+                    "whose padded past window is the past a door at rest has) or none (the base query)")  # fmt: skip
     args = ap.parse_args()
     register_third_party_plugins()
     for pretrained in args.checkpoints:
@@ -228,13 +245,11 @@ def main() -> None:
         n_past = interaction.n_cond_steps if interaction is not None else 8  # rise: x_rise's frames
         if args.frame_range is not None:
             lo, hi = args.frame_range
-            if lo < n_past:
-                raise SystemExit(f"--frame_range must start at n_past = {n_past} or later (a full past)")
             index = data.hf_dataset["frame_index"]
             frames = [i for i, f in enumerate(index) if lo <= int(f) < hi]
-            denoise, executed = per_frame_errors(policy, pre, data, frames)
+            denoise, executed = per_frame_errors(policy, pre, data, frames, read_past=args.read_past)
             print(json.dumps({"checkpoint": str(pretrained), "policy": policy.name, "data": args.data_root.name,
-                              "frame_range": [lo, hi], "frames": len(frames),
+                              "frame_range": [lo, hi], "read_past": args.read_past, "frames": len(frames),
                               "denoise": round(denoise.mean().item(), 4),
                               "executed": round(executed.mean().item(), 4)}))  # fmt: skip
             continue

@@ -80,15 +80,20 @@ def action_loss(policy, pre, dataset, frames: list[int], batch_size: int = 32, s
     return sum(losses) / len(losses)
 
 
-def condition_and_target(policy, batch: dict, readouts, past=None) -> tuple:
+def condition_and_target(policy, batch: dict, readouts, past=None, read_past: str = "own") -> tuple:
     """The action head's condition for a preprocessed batch and what it should produce: (cond, target
     (B, H, A), valid (B, H)). An X- policy's condition reads the batch's true past poses (or ``past(poses)``,
-    a changed copy), with no condition noise; a base policy's is its own."""
+    a changed copy), with no condition noise; a base policy's is its own. ``read_past``: "own" (a row reads
+    its past where it has a full one, as in training), "all" (every row reads its past window, also a frame
+    fewer than N steps into its episode, whose window LeRobot pads with the episode's first frame: for an
+    object at rest until then, the past it would have had) or "none" (every row reads the base query)."""
     x = getattr(policy, "interaction", None)
     if x is None:
         return policy.base_condition(readouts), batch[ACTION], ~batch[f"{ACTION}_is_pad"]
     chunks = policy.split_training_batch(batch, mask_padding=True)
-    has_past, _ = x.gate(chunks.has_past, training=False)
+    flags = {"own": chunks.has_past, "all": torch.ones_like(chunks.has_past),
+             "none": torch.zeros_like(chunks.has_past)}[read_past]  # fmt: skip
+    has_past, _ = x.gate(flags, training=False)
     poses = chunks.past_poses if past is None else past(chunks.past_poses)
     return x.action_condition(readouts, poses, has_past), chunks.target_actions, chunks.valid_actions
 

@@ -27,6 +27,7 @@ from tiny_dataset import make_tiny_dataset
 
 from lerobot_ximitator.core.interaction import InteractionConfig
 from lerobot_ximitator.core.modes import MODES
+from lerobot_ximitator.features import OBJECT_POSE
 
 # mode -> (actions depend on the history, poses depend on the history) at inference
 DEPENDS = {
@@ -102,6 +103,42 @@ def test_hybrid_prob_zero_and_one_are_sep_aux_and_bidirectional_in_training(prob
     for _ in range(5):
         chunks = policy.split_training_batch(batch, mask_padding=False)
         assert chunks.action_has_past.all() == chunks.pose_has_past.all() == (prob == 1.0)
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
+@pytest.mark.parametrize("mode", ["bidirectional", "sep_aux"])
+def test_rest_past_gives_rows_near_the_episode_start_the_past_of_an_object_at_rest(policy_type, mode):
+    policy, _ = build(policy_type, mode, rest_past_prob=1.0)
+    batch = batch_for(policy)
+    window, n = policy.config.window, policy.config.interaction.n_cond_steps
+    pad = n - 3  # row 0 is 3 frames into its episode; the loader's padding is junk here
+    for key in ("action", OBJECT_POSE):
+        batch[f"{key}_is_pad"][0, :pad] = True
+    batch[OBJECT_POSE][0, :pad] = 999.0
+    true_past = window.split(batch[OBJECT_POSE])[0].clone()
+    chunks = policy.split_training_batch(batch, mask_padding=True)
+    assert chunks.has_past.tolist() == [False, True, True, True]
+    reads_poses, reads_actions = MODES[mode].reads
+    assert chunks.action_has_past.tolist() == [reads_poses] * 4  # row 0 too, where the mode reads poses
+    assert chunks.pose_has_past.tolist() == [False] + [reads_actions] * 3  # the pose branch keeps its rule
+    first = batch[OBJECT_POSE][0, pad]  # the episode's first pose
+    assert torch.equal(chunks.past_poses[0, :pad], first.expand(pad, -1))
+    assert torch.equal(chunks.past_poses[0, pad:], true_past[0, pad:])
+    assert torch.equal(chunks.past_poses[1:], true_past[1:])
+    loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)
+
+
+def test_rest_past_prob_zero_draws_nothing_and_changes_nothing():
+    policy, _ = build("x_rise", "bidirectional")
+    batch = train_batch(policy)
+    batch["action_is_pad"][0, 0] = True
+    state = torch.get_rng_state()
+    chunks = policy.split_training_batch(batch, mask_padding=True)
+    assert torch.equal(torch.get_rng_state(), state)  # default training draws what it drew before
+    assert chunks.action_has_past.tolist() == [False, True, True, True]
+    with pytest.raises(ValueError, match="rest_past_prob must be in"):
+        InteractionConfig(rest_past_prob=1.5).validate(16)
 
 
 def _chunk(policy, obs, history: bool):

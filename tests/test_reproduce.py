@@ -43,6 +43,9 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
         f"--policy.interaction.n_cond_steps={n}" for n in (4, 16)
     ]  # N = 8 is the default: compare_metaworld's x_dp3 cells, reused
     assert sweep.reuse == {"N=8": "compare_metaworld/x_dp3"}
+    rest = parse_config(["--protocol=x_rise_rest_past"])  # one new variant; the rest are x_rise_study's
+    assert [v.name for v in rest.variants if v.name not in rest.reuse] == ["x_rise_rest_past"]
+    assert set(rest.reuse.values()) == {f"x_rise_study/{v}" for v in ("x_rise", "rise", "x_rise_sep_aux")}
 
 
 def test_an_unknown_protocol_names_the_shipped_ones():

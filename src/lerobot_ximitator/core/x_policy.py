@@ -227,7 +227,13 @@ class InteractionPolicyMixin:
             valid_actions = ~window.split_flags(action_pad)[1]
             valid_poses = ~window.split_flags(pose_pad)[1]
         has_past = window.has_past(action_pad) & window.has_past(pose_pad)
-        action_has_past, pose_has_past = self.interaction.gate(has_past, training=True)
+        action_flags = has_past
+        if self.interaction.config.rest_past_prob > 0:  # no draw otherwise: the default stays the paper's
+            past_poses, action_flags = self.interaction.rest_past(
+                window, batch[OBJECT_POSE], pose_pad, has_past
+            )
+        action_has_past, pose_has_past = self.interaction.gate(action_flags, training=True)
+        pose_has_past = pose_has_past & has_past  # every mode's gate is flags & (reads that branch)
         return TrainingChunks(
             past_actions=past_actions,
             past_poses=past_poses,

@@ -9,6 +9,9 @@ with a 95% bootstrap interval over episodes (10,000 replicates) and the count of
 the further from the expert.
 
     .venv/bin/python benchmarks/probes/door_chunks.py rise.json.gz x_rise.json.gz ...
+
+``--behind`` takes an ``--expert_drives`` series (the expert's own states on the same seeds; every policy's
+file of it is the same states) and adds how far each policy's hand lags the expert's at step 8.
 """
 
 from __future__ import annotations
@@ -48,6 +51,12 @@ def main() -> None:
         "series", nargs="+", type=Path, help="probe_door_rollout.py --out files; the first is the reference"
     )
     ap.add_argument("--chunks", type=int, default=6)
+    ap.add_argument(
+        "--behind",
+        type=Path,
+        help="a --expert_drives series of the same env seeds: also print, per policy, how much further from "
+        "the handle than the expert's its hand is at the start of chunk 1 (step 8), over episodes",
+    )
     args = ap.parse_args()
     runs = {p.name.split(".")[0]: load(p) for p in args.series}
     names = list(runs)
@@ -72,6 +81,15 @@ def main() -> None:
                 "further_in": f"{int((d > 0).sum())} of {len(d)}",
             }
         print(json.dumps(row))
+    if args.behind is not None:
+        expert = load(args.behind)
+        for n in names:
+            lag = np.array([runs[n][s]["hand_to_handle_cm"][CHUNK] - expert[s]["hand_to_handle_cm"][CHUNK]
+                            for s in seeds if s in expert])  # fmt: skip
+            print(json.dumps({"policy": n, "step": CHUNK, "hand_behind_expert_cm": {
+                "median": round(float(np.median(lag)), 2),
+                "quartiles": [round(float(q), 2) for q in np.quantile(lag, [0.25, 0.75])],
+                "episodes": len(lag)}}))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -76,14 +76,10 @@ class InteractionConfig:
             diffusion action head (x_dp3, x_rise).
         hybrid_prob: "hybrid" only: probability that a training batch uses the conditions.
         rest_past_prob: probability that a training sample fewer than N steps into its episode
-            conditions the ACTION branch on a past anyway: the pose chunk of an object at rest until
-            the episode began (each step before the start = the episode's first pose) instead of F_vis
-            alone. 0 = the paper: those samples train only the no-past path (at inference the first
-            chunk's), so the past-conditioned path never sees the states of an episode's first N
-            frames; in closed loop a policy's own first chunk can leave it in states like those,
-            which that path then reads (on door-open, x_rise's second chunk: see
-            benchmarks/results/x_rise_study). The pose branch keeps its rule (its past is actions,
-            which have no "at rest" value); inference is unchanged.
+            conditions the action branch on the past of an object at rest before the episode (the
+            first pose repeated) instead of F_vis alone, so the past-conditioned path also trains on
+            an episode's first frames (:func:`~.x_policy.at_rest_past`). 0: the paper's rule. The pose
+            branch keeps its rule; inference is unchanged.
         cascade_hidden_dim: "mba_cascade" only: hidden width of the cascade MLP (None = F_vis's size).
         async_pose_branch: at inference, return a chunk's actions as soon as the action head is done
             and sample its pose chunk on a background thread while the environment steps (the pose
@@ -423,28 +419,6 @@ class PoseActionInteraction(nn.Module):
                 )
             past_poses = self.past_pose_override.to(past_poses)
         return past_actions, past_poses, has_past
-
-    def rest_past(
-        self, window: ChunkWindow, poses: Tensor, pose_pad: Tensor, has_past: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """Training only (``rest_past_prob``): the past of an object at rest before its episode began.
-
-        Args:
-            window: the policy's window over ``poses``.
-            poses: (B, W, 9n) ground-truth pose window; pose_pad (B, W) its ``*_is_pad`` flags.
-            has_past: (B,) True where the window's past lies inside the episode.
-        Returns:
-            past_poses (B, N, 9n): the window's past, its steps before the episode start replaced by
-            the episode's first pose (whatever the loader padded them with); action_has_past (B,):
-            has_past, plus each other row with probability ``rest_past_prob`` (global RNG).
-        """
-        first = (~pose_pad).int().argmax(dim=1)  # window index of the first frame inside the episode
-        first_pose = poses[torch.arange(poses.shape[0], device=poses.device), first]  # (B, 9n)
-        past, _ = window.split(poses)
-        past_pad, _ = window.split_flags(pose_pad)
-        past = torch.where(past_pad.unsqueeze(-1), first_pose.unsqueeze(1), past)
-        at_rest = torch.rand(has_past.shape, device=has_past.device) < self.config.rest_past_prob
-        return past, has_past | at_rest
 
     def augment(self, past_actions: Tensor, past_poses: Tensor) -> tuple[Tensor, Tensor]:
         """Condition-noise augmentation of ground-truth past chunks (training only).

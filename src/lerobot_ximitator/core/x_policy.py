@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import torch
 from lerobot.configs.types import PolicyFeature
 from lerobot.utils.constants import ACTION
 from torch import Tensor
@@ -148,6 +149,29 @@ class TrainingChunks:
     valid_poses: Tensor | None
 
 
+def at_rest_past(window: ChunkWindow, poses: Tensor, pose_pad: Tensor) -> Tensor:
+    """The past of an object at rest until its episode began (``interaction.rest_past_prob``).
+
+    In the paper's rule a sample fewer than N steps into its episode has no past, so the action branch's
+    past-conditioned path never trains on an episode's first frames; in closed loop a policy's own
+    first chunk can leave it in states like those, read by that path (door-open, x_rise's second
+    chunk: benchmarks/results/x_rise_study). Objects start an episode at rest, so the past they had is
+    their first pose repeated.
+
+    Args:
+        window: the policy's window over ``poses``.
+        poses: (B, W, 9n) ground-truth pose window; pose_pad: (B, W) its ``*_is_pad`` flags.
+    Returns:
+        (B, N, 9n): the window's past, each step before the episode start replaced by the episode's
+        first pose (whatever the loader padded it with).
+    """
+    first = (~pose_pad).int().argmax(dim=1)  # window index of the first frame inside the episode
+    first_pose = poses[torch.arange(poses.shape[0], device=poses.device), first]  # (B, 9n)
+    past, _ = window.split(poses)
+    past_pad, _ = window.split_flags(pose_pad)
+    return torch.where(past_pad.unsqueeze(-1), first_pose.unsqueeze(1), past)
+
+
 class InteractionPolicyMixin:
     """Policy side of an X- policy.
 
@@ -228,10 +252,10 @@ class InteractionPolicyMixin:
             valid_poses = ~window.split_flags(pose_pad)[1]
         has_past = window.has_past(action_pad) & window.has_past(pose_pad)
         action_flags = has_past
-        if self.interaction.config.rest_past_prob > 0:  # no draw otherwise: the default stays the paper's
-            past_poses, action_flags = self.interaction.rest_past(
-                window, batch[OBJECT_POSE], pose_pad, has_past
-            )
+        rest_prob = self.interaction.config.rest_past_prob
+        if rest_prob > 0:  # no draw otherwise: the default trains as the paper's rule did
+            past_poses = at_rest_past(window, batch[OBJECT_POSE], pose_pad)
+            action_flags = has_past | (torch.rand(has_past.shape, device=has_past.device) < rest_prob)
         action_has_past, pose_has_past = self.interaction.gate(action_flags, training=True)
         pose_has_past = pose_has_past & has_past  # every mode's gate is flags & (reads that branch)
         return TrainingChunks(

@@ -101,6 +101,40 @@ def _instrument(expert_drives: bool = False) -> None:
     XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim = logged_reset, logged_step
 
 
+def _base_query_first(n_chunks: int) -> None:
+    """Read the first ``n_chunks`` chunks of every episode with the action branch's no-past path (an X-
+    policy's base query), whatever the history holds; later chunks as usual. Inference only: the weights
+    and the pose branch are untouched."""
+    import torch
+
+    from lerobot_ximitator.core.x_policy import InteractionPolicyMixin
+
+    predict, reset = InteractionPolicyMixin._predict_chunk, InteractionPolicyMixin.reset
+
+    def counted_reset(self):
+        reset(self)
+        self._probe_chunk = 0
+
+    def predict_chunk(self, obs, noise=None):
+        chunk = getattr(self, "_probe_chunk", 0)
+        self._probe_chunk = chunk + 1
+        if chunk >= n_chunks:
+            return predict(self, obs, noise)
+        inter, gate = self.interaction, self.interaction.gate
+
+        def no_action_past(has_past, training):
+            action_flags, pose_flags = gate(has_past, training)
+            return torch.zeros_like(action_flags), pose_flags
+
+        inter.gate = no_action_past
+        try:
+            return predict(self, obs, noise)
+        finally:
+            del inter.gate
+
+    InteractionPolicyMixin._predict_chunk, InteractionPolicyMixin.reset = predict_chunk, counted_reset
+
+
 def summarise(episode: dict) -> dict:
     angle, dist = np.asarray(episode["angle_deg"]), np.asarray(episode["hand_to_handle_cm"])
     peak = int(angle.argmax())
@@ -133,9 +167,15 @@ def main() -> None:
         "--expert_drives", action="store_true",
         help="step the env with the scripted expert's action; the policy's own is only logged (off_expert)",
     )  # fmt: skip
+    ap.add_argument(
+        "--base_query_chunks", type=int, default=0,
+        help="an X- policy reads its first K chunks per episode with the no-past path (its base query)",
+    )  # fmt: skip
     args = ap.parse_args()
 
     _instrument(args.expert_drives)
+    if args.base_query_chunks:
+        _base_query_first(args.base_query_chunks)
     if args.oracle is None:
         from lerobot.scripts.lerobot_eval import main as evaluate
     else:
@@ -162,7 +202,8 @@ def main() -> None:
     failed = [r for r in rows if not r["success"]]
     moved = [r for r in failed if r["onset_step"] is not None]
     summary = {
-        "cell": str(args.cell), "oracle": args.oracle, "expert_drives": args.expert_drives, "episodes": len(rows), "successes": sum(logged),
+        "cell": str(args.cell), "oracle": args.oracle, "expert_drives": args.expert_drives,
+        "base_query_chunks": args.base_query_chunks, "episodes": len(rows), "successes": sum(logged),
         "same_successes_as_the_cell": same, "failed": len(failed), "failed_door_moved": len(moved),
         "failed_moved_median_max_angle_deg": statistics.median(r["max_angle_deg"] for r in moved) if moved else None,
         "failed_moved_median_hand_to_handle_cm_last": (
@@ -177,7 +218,7 @@ def main() -> None:
     print(json.dumps({"summary": summary}))
     if args.out is not None:
         args.out.write_text(json.dumps(episodes))
-    if not same and not args.expert_drives:
+    if not same and not args.expert_drives and not args.base_query_chunks:
         raise SystemExit(
             "the logged episodes' successes differ from the cell's result.json: not its episodes"
         )

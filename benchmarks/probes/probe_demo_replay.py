@@ -19,7 +19,8 @@ condition ``select_action`` builds (captured from ``action_head.sample``) agains
 (the oracle's, so both read the demo's poses): ``max_cond_gap`` is their largest absolute difference.
 
 Each episode's sampling is seeded with its index, so the same episodes get the same draws in every
-checkpoint. Prints one JSON line per checkpoint.
+checkpoint. Prints one JSON line per checkpoint; ``--summarise <its output>`` then gives each checkpoint's
+paired difference from the first, per chunk.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/probes/probe_demo_replay.py \\
         --root=<run>/data/door-open-v3_seed0 <run>/cells/door-open-v3/x_rise/seed1/train/checkpoints/last/pretrained_model ...
@@ -32,6 +33,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 from lerobot.datasets.factory import make_dataset
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -41,6 +43,7 @@ from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.processing import normalize_pose
+from lerobot_ximitator.stats import paired_bootstrap
 
 sys.path.insert(0, str(Path(__file__).parent))
 from probe_x_rise_readout import collate, condition_and_target, load  # noqa: E402
@@ -116,16 +119,37 @@ def replay(pretrained: Path, root: Path, n_episodes: int, n_chunks: int, oracle:
     return out
 
 
+def summarise(path: Path) -> None:
+    """Per chunk, each checkpoint's paired difference from the first (of the same ``oracle`` setting) in
+    ``path`` (this probe's output), over the episodes: mean and 95% interval (``paired_bootstrap``)."""
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.startswith("{")]
+    for oracle in sorted({r["oracle"] for r in rows}):
+        ref, *others = [r for r in rows if r["oracle"] == oracle]
+        for r in others:
+            for c, (mine, theirs) in enumerate(zip(r["per_episode"], ref["per_episode"], strict=True)):
+                d = paired_bootstrap(np.asarray([mine]), np.asarray([theirs])).interval
+                further = sum(m > t for m, t in zip(mine, theirs, strict=True))
+                print(json.dumps({"oracle": oracle, "chunk": c, "a": r["checkpoint"], "b": ref["checkpoint"],
+                                  "a_minus_b": round(d.mean, 3), "interval": [round(d.low, 3), round(d.high, 3)],
+                                  "a_further_in": f"{further} of {len(mine)}"}))  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("checkpoints", nargs="+", type=Path)
-    parser.add_argument("--root", type=Path, required=True, help="the recording whose demos are replayed")
+    parser.add_argument("checkpoints", nargs="*", type=Path)
+    parser.add_argument("--root", type=Path, help="the recording whose demos are replayed")
+    parser.add_argument("--summarise", type=Path, help="instead: paired differences from this probe's output")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--chunks", type=int, default=4)
     parser.add_argument("--oracle", action="store_true", help="the demo's true past poses as the past")
     args = parser.parse_args()
+    if args.summarise is not None:
+        summarise(args.summarise)
+        return
+    if args.root is None or not args.checkpoints:
+        parser.error("give --root and the checkpoints (or --summarise)")
     register_third_party_plugins()
     for pretrained in args.checkpoints:
         print(json.dumps(replay(pretrained, args.root, args.episodes, args.chunks, args.oracle)), flush=True)

@@ -106,3 +106,23 @@ def test_the_eval_config_starts_lerobot_eval(reach_cameras, tmp_path):
          "--env.episode_length=8", *[a.replace("--obs.", "--env.obs.") for a in REACH_CAMERA_OBS],
          f"--output_dir={tmp_path / 'eval'}"])  # fmt: skip
     assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_an_inference_option_overrides_a_saved_checkpoint_written_before_it_existed(tmp_path):
+    """``lerobot-eval --policy.path=<ckpt> --policy.interaction.action_past_from_step=16`` (an inference
+    option, docs/policies.md) on a checkpoint whose config.json predates the field."""
+    from common import make_rise
+    from lerobot.configs.eval import EvalPipelineConfig
+
+    make_rise("x_rise").config.save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["interaction"].pop("action_past_from_step") is None
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    env = ["--env.type=x_metaworld", "--env.task=door-open-v3"]
+    cfg = parse(EvalPipelineConfig, [f"--policy.path={tmp_path}", *env])
+    assert cfg.policy.interaction.action_past_from_step is None  # the paper's rule
+    cfg = parse(
+        EvalPipelineConfig,
+        [f"--policy.path={tmp_path}", "--policy.interaction.action_past_from_step=16", *env],
+    )
+    assert cfg.policy.interaction.action_past_from_step == 16

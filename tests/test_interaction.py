@@ -3,11 +3,11 @@ import torch
 
 from lerobot_ximitator.core.conditions import AddFusion
 from lerobot_ximitator.core.interaction import (
-    ChunkWindow,
     InteractionConfig,
     PoseActionInteraction,
     pose_noise_std,
 )
+from lerobot_ximitator.core.window import ChunkWindow
 
 
 def test_window_indices_and_split_follow_design_time_indexing():

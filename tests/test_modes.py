@@ -167,6 +167,48 @@ def test_at_inference_only_the_branches_the_mode_conditions_read_the_history(pol
     assert torch.equal(with_poses, without_poses) != poses_depend, "poses"
 
 
+def _flags_per_chunk(policy, obs_fn, chunks: int) -> list[tuple[bool, bool]]:
+    """(action branch reads the past, pose branch reads it) of each chunk of one episode."""
+    seen, generate, predict_poses = [], policy.generate_actions, policy.interaction.predict_poses
+
+    def spy_generate(obs, past_actions, past_poses, has_past, noise=None):
+        seen.append([bool(has_past.all()), None])
+        assert has_past.all() == has_past.any()  # rows of one episode batch move together
+        return generate(obs, past_actions, past_poses, has_past, noise=noise)
+
+    def spy_poses(context, past_actions, has_past, generator=None):
+        seen[-1][1] = bool(has_past.all())
+        return predict_poses(context, past_actions, has_past, generator)
+
+    policy.generate_actions, policy.interaction.predict_poses = spy_generate, spy_poses
+    policy.eval().reset()
+    for t in range(chunks * policy.config.n_action_steps):
+        policy.select_action(obs_fn(2, seed=t))
+    policy.interaction.settle()
+    return [tuple(f) for f in seen]
+
+
+@pytest.mark.parametrize("policy_type", ["x_dp3", "x_act", "x_rise"])
+def test_action_past_from_step_holds_the_action_branch_back_until_that_frame(policy_type):
+    env_obs_fn = x_act_env_obs if policy_type == "x_act" else env_obs
+    policy, _ = build(policy_type, "bidirectional", async_pose_branch=False)
+    n, k = policy.config.interaction.n_cond_steps, policy.config.n_action_steps
+    first = -(-n // k)  # the first chunk whose history holds N executed steps
+    usual = [(False, False)] * first + [(True, True)] * 3
+    assert _flags_per_chunk(policy, env_obs_fn, first + 3) == usual
+    # from the start of chunk first + 1: that chunk starts exactly there, so it reads the past
+    policy.config.interaction.action_past_from_step = (first + 1) * k
+    later = [(False, False)] * first + [(False, True)] + [(True, True)] * 2
+    assert _flags_per_chunk(policy, env_obs_fn, first + 3) == later
+    assert _flags_per_chunk(policy, env_obs_fn, first + 3) == later  # reset() restarts the count
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, True, "16"])
+def test_action_past_from_step_must_be_a_frame_index(bad):
+    with pytest.raises(ValueError, match="action_past_from_step must be an integer >= 0 or None"):
+        InteractionConfig(action_past_from_step=bad).validate(16)
+
+
 def test_an_unknown_mode_is_a_config_error():
     with pytest.raises(ValueError, match="interaction.mode must be one of"):
         InteractionConfig(mode="nonsense").validate(16)

@@ -46,6 +46,10 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
     rest = parse_config(["--protocol=x_rise_rest_past"])  # one new variant; the rest are x_rise_study's
     assert [v.name for v in rest.variants if v.name not in rest.reuse] == ["x_rise_rest_past"]
     assert set(rest.reuse.values()) == {f"x_rise_study/{v}" for v in ("x_rise", "rise", "x_rise_sep_aux")}
+    late = parse_config(["--protocol=x_rise_late_past"])  # inference only: every checkpoint is x_rise_study's
+    assert {v.name: v.checkpoint_of for v in late.variants if v.checkpoint_of} == {
+        "x_rise_late_past": "x_rise", "x_rise_noise_late_past": "x_rise_noise"}  # fmt: skip
+    assert all(v.name in late.reuse or v.checkpoint_of for v in late.variants)
 
 
 def test_an_unknown_protocol_names_the_shipped_ones():
@@ -149,6 +153,78 @@ def test_a_reused_variant_takes_the_other_protocols_cell_and_refuses_another_rec
     (Runner(base).out / "protocol.json").unlink()  # cells without their recipe: refused, not trusted
     with pytest.raises(FileNotFoundError, match="no protocol.json"):
         Runner(protocol("later", [VariantSpec("old", "x_dp3")], reuse={"old": "base/x_dp3"})).run()
+
+
+def test_a_checkpoint_of_variant_evaluates_its_source_checkpoint_with_its_own_eval_args(
+    tmp_path, monkeypatch, capsys
+):
+    """An inference-only variant: no demos, no training; the source's checkpoint (trained here, or in the
+    protocol a reused source comes from) goes to lerobot-eval with the variant's eval_args."""
+    late = ["--policy.interaction.action_past_from_step=16"]
+    base = ReproduceConfig(name="base", tasks=["door-open-v3"], seeds=[0, 1], variants=[VariantSpec("x", "x_rise")],
+                           output_dir=str(tmp_path / "base"))  # fmt: skip
+    ours = ReproduceConfig(name="ours", tasks=["door-open-v3"], seeds=[0, 1], output_dir=str(tmp_path / "ours"),
+                           variants=[VariantSpec("x", "x_rise"), VariantSpec("x_late", "x_rise", eval_args=late, checkpoint_of="x"),
+                                     VariantSpec("y", "x_rise", ["--policy.interaction.mode=sep_aux"]),
+                                     VariantSpec("y_late", "x_rise", eval_args=late, checkpoint_of="y")],
+                           reuse={"x": "base/x"})  # fmt: skip
+    base_out, out = Path(base.output_dir), Path(ours.output_dir)
+    base_out.mkdir(parents=True)
+    (base_out / "protocol.json").write_text(json.dumps(asdict(base)))
+    for root, variant in ((base_out, "x"), (out, "y")):  # seed 0 trained (x in base, y here); seed 1 not yet
+        cell = root / "cells" / "door-open-v3" / variant / "seed0"
+        (cell / "train" / "checkpoints" / "last" / "pretrained_model").mkdir(parents=True)
+        (cell / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").write_text("{}")
+        (cell / "result.json").write_text(json.dumps({**_result(variant, 0, [0, 0]), "commit": "abc"}))
+    calls = []
+
+    def fake_eval(runner, args, log):
+        calls.append(args)
+        evaluation = Path(next(a for a in args if a.startswith("--output_dir=")).split("=", 1)[1])
+        evaluation.mkdir(parents=True)
+        info = {
+            "overall": {"pc_success": 50.0, "n_episodes": 2},
+            "per_task": [{"metrics": {"successes": [True, False]}}],
+        }
+        (evaluation / "eval_info.json").write_text(json.dumps(info))
+
+    monkeypatch.setattr(Runner, "_run", fake_eval)
+    runner = Runner(ours)
+    assert runner.datasets_needed() == [
+        ("door-open-v3", 1)
+    ]  # only y seed 1 trains here; the evaluations need none
+    monkeypatch.setattr(
+        Runner, "dataset", lambda self, task, seed: pytest.fail("no demos or training in this test")
+    )
+    for cell in runner.cells:
+        if cell.seed == 0:
+            runner._finish(cell)
+    assert [Path(a[1].split("=", 1)[1]).relative_to(tmp_path).parts[:4] for a in calls] == [
+        ("base", "cells", "door-open-v3", "x"), ("ours", "cells", "door-open-v3", "y")]  # fmt: skip
+    assert all(a[-1] == late[0] and a[0].endswith("lerobot-eval") for a in calls)
+    got = json.loads((out / "cells" / "door-open-v3" / "x_late" / "seed0" / "result.json").read_text())
+    assert got["checkpoint_of"] == "base/cells/door-open-v3/x/seed0" and got["checkpoint_commit"] == "abc"
+    assert got["successes"] == [1, 0] and got["variant"] == "x_late"
+    assert json.loads((out / "cells" / "door-open-v3" / "y_late" / "seed0" / "result.json").read_text())[
+        "checkpoint_of"] == "ours/cells/door-open-v3/y/seed0"  # fmt: skip
+    capsys.readouterr()
+    late_seed1 = next(c for c in runner.cells if c.seed == 1 and c.variant.name == "x_late")
+    assert runner._finish(late_seed1) is None and len(calls) == 2  # its checkpoint is not trained yet
+    assert "not done yet in its checkpoint's variant x" in capsys.readouterr().out
+
+    def protocol(*variants: VariantSpec, **kw) -> ReproduceConfig:
+        return ReproduceConfig(tasks=["door-open-v3"], variants=[VariantSpec("x", "x_rise"), *variants], **kw)
+
+    for bad in (
+        VariantSpec("z", "x_rise", checkpoint_of="nope"),
+        VariantSpec("z", "x_dp3", checkpoint_of="x"),
+    ):
+        with pytest.raises(
+            ValueError, match="checkpoint_of must name a variant of this protocol that trains"
+        ):
+            protocol(bad)
+    with pytest.raises(ValueError, match="it trains nothing, so it takes no training args"):
+        protocol(VariantSpec("z", "x_rise", ["--steps=3"], checkpoint_of="x"))
 
 
 def test_unknown_env_or_task_is_a_clear_error():

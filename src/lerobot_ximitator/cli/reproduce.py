@@ -21,7 +21,9 @@ interrupted: its training resumes from its last checkpoint (``lerobot-train --re
 checkpoints every ``checkpoint_every`` steps, and the result lists the steps it resumed from), or, with
 no checkpoint yet, the cell is cleared and run again; its evaluations always run again. A variant in
 ``reuse`` takes its cells from another protocol's finished ones (the same recipe) instead of training
-them. ``--jobs`` runs cells in parallel. At the
+them; a variant with ``checkpoint_of`` evaluates another variant's checkpoint with its own
+``eval_args`` (an inference-only change, measured on the same weights and episodes). ``--jobs`` runs
+cells in parallel. At the
 end (and after every cell) it writes ``results.csv`` (one row per cell), ``results.md`` (mean +- std
 per task and variant over seeds, beside the paper's numbers where the protocol gives them) and
 ``results.png`` (bars with the std as error bars). With ``compare`` pairs, ``results.md`` also gives per task
@@ -91,12 +93,19 @@ class VariantSpec:
         args: extra ``lerobot-train`` arguments for this variant.
         paper: the paper's success rate (%) for this variant, where the paper has one (Table 1's
             averages), shown beside the measured mean.
+        eval_args: extra ``lerobot-eval`` (and oracle) arguments for this variant only, e.g. an inference
+            option such as ``--policy.interaction.action_past_from_step=16``.
+        checkpoint_of: the name of another variant of the protocol whose checkpoint (same task and seed)
+            this one evaluates instead of training its own: with ``eval_args``, an inference-only
+            change measured on the same weights and episodes. That variant's cell runs first.
     """
 
     name: str
     policy_type: str
     args: list[str] = field(default_factory=list)
     paper: float | None = None
+    eval_args: list[str] = field(default_factory=list)
+    checkpoint_of: str | None = None
 
 
 @dataclass
@@ -185,6 +194,20 @@ class ReproduceConfig:
             raise ValueError(
                 f"reuse maps variant names of this protocol ({names}) to '<protocol>/<variant>', got {bad_reuse}"
             )
+        by_name = {v.name: v for v in self.variants}
+        for v in self.variants:
+            if v.checkpoint_of is None:
+                continue
+            source = by_name.get(v.checkpoint_of)
+            if source is None or source.checkpoint_of is not None or source.policy_type != v.policy_type:
+                raise ValueError(
+                    f"variant {v.name!r}: checkpoint_of must name a variant of this protocol that trains "
+                    f"(or reuses) a {v.policy_type} checkpoint, got {v.checkpoint_of!r}"
+                )
+            if v.args or v.name in self.reuse:
+                raise ValueError(f"variant {v.name!r} evaluates {v.checkpoint_of!r}'s checkpoint: it trains "
+                                 "nothing, so it takes no training args and no reuse (put inference options "
+                                 "in its eval_args)")  # fmt: skip
         if any(len(pair) != 2 or pair[0] == pair[1] for pair in self.compare):
             raise ValueError(f"compare must hold pairs of two different variant names, got {self.compare}")
         not_x = [
@@ -361,7 +384,8 @@ class Runner:
         theirs = ReproduceConfig(**_config_fields(json.loads(saved.read_text())))
         spec = next((v for v in theirs.variants if v.name == variant), None)
         differs = [f for f in RECIPE_FIELDS if getattr(theirs, f) != getattr(self.cfg, f)]
-        if spec is None or (spec.policy_type, spec.args) != (cell.variant.policy_type, cell.variant.args):
+        recipe = (cell.variant.policy_type, cell.variant.args, cell.variant.eval_args)
+        if spec is None or spec.checkpoint_of or (spec.policy_type, spec.args, spec.eval_args) != recipe:
             differs.append(f"variant {variant!r} (theirs: {spec}, ours: {cell.variant})")
         if differs:
             raise ValueError(
@@ -381,6 +405,8 @@ class Runner:
             return json.loads(done.read_text())
         if cell.variant.name in cfg.reuse:
             return self.reused(cell)
+        if cell.variant.checkpoint_of is not None:
+            return self.evaluate_checkpoint_of(cell)
         start, commit = time.time(), git_commit()
         train = cell_dir / "train"
         reached = _checkpoint_step(train)
@@ -420,13 +446,47 @@ class Runner:
             self._run([tool("lerobot-train"), "--resume=true", f"--config_path={config}", f"--steps={cfg.steps}"],
                       cell_dir / f"train_resumed_from_{reached}.log")  # fmt: skip
         _keep_only_the_last_checkpoint(train)
+        return self.evaluate(cell, train / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR,
+                             provenance, start)  # fmt: skip
+
+    def evaluate_checkpoint_of(self, cell: Cell) -> dict | None:
+        """A ``checkpoint_of`` cell: its source variant's checkpoint, evaluated with this variant's
+        ``eval_args``; None while the source cell is not done (a later run evaluates it)."""
+        source_variant = next(v for v in self.cfg.variants if v.name == cell.variant.checkpoint_of)
+        source = Cell(cell.task, source_variant, cell.seed)
+        source_dir = source.directory(self.out)
+        if source_variant.name in self.cfg.reuse:
+            result = self.reused(source)  # None while not done there
+            source_dir = self.out.parent / result["reused_from"] if result else source_dir
+        else:  # never trained from here: with --jobs > 1 it may be training in another worker
+            done = source_dir / "result.json"
+            result = json.loads(done.read_text()) if done.is_file() else None
+        if result is None:
+            return None
+        pretrained = source_dir / "train" / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+        if not (pretrained / "config.json").is_file():
+            raise FileNotFoundError(f"{cell.label}: the checkpoint of {source.label} is not at {pretrained} "
+                                    "(deleted to save disk?): it is what this variant evaluates")  # fmt: skip
+        cell_dir = cell.directory(self.out)
+        shutil.rmtree(cell_dir, ignore_errors=True)  # an interrupted evaluation starts again
+        cell_dir.mkdir(parents=True)
+        provenance = {"commit": git_commit(), "checkpoint_of": str(source_dir.relative_to(self.out.parent)),
+                      "checkpoint_commit": result.get("commit")}  # fmt: skip
+        return self.evaluate(cell, pretrained, provenance, time.time())
+
+    def evaluate(self, cell: Cell, pretrained: Path, provenance: dict, start: float) -> dict:
+        """Evaluate ``pretrained`` for ``cell`` (and with the oracle for ``oracle_variants``); write and
+        return its ``result.json``."""
+        cfg, cell_dir = self.cfg, cell.directory(self.out)
+        done = cell_dir / "result.json"
         self.say(cell, f"evaluating {cfg.eval_episodes} episodes")
         evaluation = cell_dir / "eval"
         env_obs = [a.replace("--obs.", "--env.obs.", 1) for a in cfg.obs_args]
-        self._run([tool("lerobot-eval"), f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
+        eval_args = [*cfg.eval_args, *cell.variant.eval_args]
+        self._run([tool("lerobot-eval"), f"--policy.path={pretrained}",
                    f"--policy.device={cfg.device}", f"--env.type=x_{cfg.env}", f"--env.task={cell.task}", *env_obs,
                    f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
-                   f"--seed={cfg.eval_seed}", f"--output_dir={evaluation}", *cfg.eval_args],
+                   f"--seed={cfg.eval_seed}", f"--output_dir={evaluation}", *eval_args],
                   cell_dir / "eval.log")  # fmt: skip
         eval_info = json.loads((evaluation / "eval_info.json").read_text())
         overall = eval_info["overall"]
@@ -448,10 +508,10 @@ class Runner:
         if cell.variant.name in cfg.oracle_variants:
             self.say(cell, f"evaluating {cfg.eval_episodes} episodes with the true past poses (--oracle=gt)")
             oracle = cell_dir / "oracle"
-            self._run([tool("lerobot-ximitator-pose-eval"), f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
+            self._run([tool("lerobot-ximitator-pose-eval"), f"--policy.path={pretrained}",
                        f"--policy.device={cfg.device}", f"--env.type=x_{cfg.env}", f"--env.task={cell.task}", *env_obs,
                        f"--eval.n_episodes={cfg.eval_episodes}", f"--eval.batch_size={cfg.eval_batch_size}",
-                       f"--seed={cfg.eval_seed}", "--oracle=gt", f"--output_dir={oracle}", *cfg.eval_args],
+                       f"--seed={cfg.eval_seed}", "--oracle=gt", f"--output_dir={oracle}", *eval_args],
                       cell_dir / "oracle.log")  # fmt: skip
             report = json.loads((oracle / "pose_errors.json").read_text())
             result["oracle_successes"] = [int(bool(e["success"])) for e in report["episodes"]]
@@ -467,7 +527,11 @@ class Runner:
     def _finish(self, cell: Cell) -> dict | None:
         result = self.run_cell(cell)
         if result is None:
-            self.say(cell, f"not done yet in {self.cfg.reuse[cell.variant.name]}: left for a later run")
+            waits_for = (
+                self.cfg.reuse.get(cell.variant.name)
+                or f"its checkpoint's variant {cell.variant.checkpoint_of}"
+            )
+            self.say(cell, f"not done yet in {waits_for}: left for a later run")
             return None
         with self.lock:
             self.finished += 1
@@ -481,7 +545,9 @@ class Runner:
         pending = {
             (c.task, c.seed)
             for c in self.cells
-            if c.variant.name not in self.cfg.reuse and not (c.directory(self.out) / "result.json").is_file()
+            if c.variant.name not in self.cfg.reuse
+            and c.variant.checkpoint_of is None
+            and not (c.directory(self.out) / "result.json").is_file()
         }
         return [
             (t, s)

@@ -37,6 +37,7 @@ class ChunkHistory:
         self.actions: Tensor | None = None  # (B, N, action_dim)
         self.poses: Tensor | None = None  # (B, N, pose_dim)
         self.num_filled: Tensor | None = None  # (B,) long: valid steps per row, <= N
+        self.num_steps: Tensor | None = None  # (B,) long: steps executed since the reset (the frame index)
 
     @property
     def batch_size(self) -> int | None:
@@ -60,6 +61,7 @@ class ChunkHistory:
             self.actions = actions.new_zeros(batch, n, actions.shape[-1])
             self.poses = poses.new_zeros(batch, n, poses.shape[-1])
             self.num_filled = torch.zeros(batch, dtype=torch.long, device=actions.device)
+            self.num_steps = torch.zeros(batch, dtype=torch.long, device=actions.device)
         elif batch != self.batch_size:
             raise ValueError(
                 f"batch size changed from {self.batch_size} to {batch} without reset(); call "
@@ -70,6 +72,7 @@ class ChunkHistory:
         self.actions = torch.cat([self.actions, actions.detach()], dim=1)[:, -self.n_cond_steps :]
         self.poses = torch.cat([self.poses, poses.detach()], dim=1)[:, -self.n_cond_steps :]
         self.num_filled = (self.num_filled + steps).clamp(max=self.n_cond_steps)
+        self.num_steps = self.num_steps + steps
 
     def condition(
         self, batch_size: int, action_dim: int, pose_dim: int, device: torch.device, dtype: torch.dtype

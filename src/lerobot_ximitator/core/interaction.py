@@ -3,9 +3,8 @@
     A_t = F_a( Cond_a( phi_a(P_prev), F_vis_t ) )     # actions conditioned on past poses
     P_t = F_p( Cond_p( phi_p(A_prev), F_vis_t ) )     # poses conditioned on past actions
 
-This module holds the pieces that do not depend on the base policy: the training window
-(:class:`ChunkWindow`), condition-noise augmentation, the lightweight pose head and the history of
-executed chunks, bundled with phi and Cond (:mod:`lerobot_ximitator.core.conditions`, chosen by
+This module holds the pieces that do not depend on the base policy: condition-noise augmentation,
+the lightweight pose head and the history of executed chunks, bundled with phi and Cond (:mod:`lerobot_ximitator.core.conditions`, chosen by
 ``interaction.fusion``) in :class:`PoseActionInteraction`. A base policy supplies F_vis and its
 action head; everything else comes from here.
 """
@@ -80,6 +79,12 @@ class InteractionConfig:
             first pose repeated) instead of F_vis alone, so the past-conditioned path also trains on
             an episode's first frames (:func:`~.x_policy.at_rest_past`). 0: the paper's rule. The pose
             branch keeps its rule; inference is unchanged.
+        action_past_from_step: inference only: the first frame of an episode whose chunk the action
+            branch reads with the history's past; chunks that start earlier are read from F_vis alone,
+            as a first chunk is. None: as soon as the history holds N executed steps (the paper's
+            rule, and the one training teaches). The pose branch keeps that rule. On x_rise door-open
+            (N = K = 8), 16 makes chunk 1 the no-past path's as well (docs/policies.md, "Reading the
+            past later").
         cascade_hidden_dim: "mba_cascade" only: hidden width of the cascade MLP (None = F_vis's size).
         async_pose_branch: at inference, return a chunk's actions as soon as the action head is done
             and sample its pose chunk on a background thread while the environment steps (the pose
@@ -102,6 +107,7 @@ class InteractionConfig:
     mode: str = "bidirectional"
     hybrid_prob: float = 0.5
     rest_past_prob: float = 0.0
+    action_past_from_step: int | None = None
     cascade_hidden_dim: int | None = None
     async_pose_branch: bool = True
     pose_head: PoseHeadConfig = field(default_factory=PoseHeadConfig)
@@ -117,6 +123,11 @@ class InteractionConfig:
             raise ValueError(f"interaction.hybrid_prob must be in [0, 1], got {self.hybrid_prob}")
         if not 0.0 <= self.rest_past_prob <= 1.0:
             raise ValueError(f"interaction.rest_past_prob must be in [0, 1], got {self.rest_past_prob}")
+        start = self.action_past_from_step
+        if start is not None and (not isinstance(start, int) or isinstance(start, bool) or start < 0):
+            raise ValueError(
+                f"interaction.action_past_from_step must be an integer >= 0 or None, got {start!r}"
+            )
         if self.pose_loss_weight < 0:
             raise ValueError(f"interaction.pose_loss_weight must be >= 0, got {self.pose_loss_weight}")
         for name in ("action_noise_std", "translation_noise_std", "rotation_noise_std"):
@@ -149,55 +160,6 @@ class InteractionConfig:
                 f"{self.condition_self_attention_layers}"
             )
         self.pose_head.validate(horizon, "interaction.pose_head")
-
-
-# --------------------------------------------------------------------------------------------
-# Training window
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ChunkWindow:
-    """Frame offsets (relative to the current frame t) of one X- training sample.
-
-    Conditions are ``[t-N, t)``; targets are ``[t + target_start, t + target_start + H)`` where
-    ``target_start = 1 - n_obs_steps`` (DP3 and LeRobot's diffusion policy predict from the first
-    observation frame). Both are cut from one contiguous window that the data loader fetches for
-    ``action`` and ``observation.object_pose``.
-    """
-
-    n_cond_steps: int
-    target_start: int
-    horizon: int
-
-    @property
-    def start(self) -> int:
-        return min(-self.n_cond_steps, self.target_start)
-
-    @property
-    def indices(self) -> list[int]:
-        """Frame offsets to load: ``range(start, target_start + horizon)``."""
-        return list(range(self.start, self.target_start + self.horizon))
-
-    def split(self, window: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, W, D) window -> (past (B, N, D), target (B, H, D))."""
-        if window.shape[1] != len(self.indices):
-            raise ValueError(
-                f"expected a window of {len(self.indices)} frames (offsets {self.start}..{self.indices[-1]}), got "
-                f"{window.shape[1]}: the dataset was not loaded with this policy's delta indices"
-            )
-        c0 = -self.n_cond_steps - self.start
-        t0 = self.target_start - self.start
-        return window[:, c0 : c0 + self.n_cond_steps], window[:, t0 : t0 + self.horizon]
-
-    def split_flags(self, flags: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, W) per-frame flags (e.g. ``*_is_pad``) -> (past (B, N), target (B, H))."""
-        past, target = self.split(flags.unsqueeze(-1))
-        return past.squeeze(-1), target.squeeze(-1)
-
-    def has_past(self, is_pad: Tensor) -> Tensor:
-        """(B, W) padding flags -> (B,) True where no conditional step falls outside the episode."""
-        return ~self.split_flags(is_pad)[0].any(dim=1)
 
 
 def pose_noise_std(pose_dim: int, translation_std: float, rotation_std: float) -> Tensor:
@@ -399,6 +361,15 @@ class PoseActionInteraction(nn.Module):
         training batch (:meth:`~.modes.InteractionMode.gate`; call once per batch / chunk).
         """
         return self.mode.gate(has_past, training, self.config.hybrid_prob)
+
+    def inference_gate(self, has_past: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`gate` at inference, where ``action_past_from_step`` may hold the action branch back
+        (call right after :meth:`past`, whose history it reads)."""
+        action_flags, pose_flags = self.gate(has_past, training=False)
+        start, steps = self.config.action_past_from_step, self._history.num_steps
+        if start is not None and steps is not None:
+            action_flags = action_flags & (steps >= start)
+        return action_flags, pose_flags
 
     def past(self, reference: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The history's condition for a batch like ``reference`` (B, ...): (past_actions, past_poses, has_past).

@@ -38,9 +38,10 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor
 
 from lerobot_ximitator.core.diffusion_head import DiffusionChunkHead
-from lerobot_ximitator.core.interaction import ChunkWindow, InteractionConfig, PoseActionInteraction
+from lerobot_ximitator.core.interaction import InteractionConfig, PoseActionInteraction
 from lerobot_ximitator.core.modes import MODES
 from lerobot_ximitator.core.validation import check_finite
+from lerobot_ximitator.core.window import ChunkWindow
 from lerobot_ximitator.features import OBJECT_POSE
 from lerobot_ximitator.pose import num_objects
 
@@ -226,7 +227,7 @@ class InteractionPolicyMixin:
         """
         reference = next(v for v in obs.values() if isinstance(v, Tensor))
         past_actions, past_poses, has_past = self.interaction.past(reference)  # settles the last chunk
-        action_has_past, pose_has_past = self.interaction.gate(has_past, training=False)
+        action_has_past, pose_has_past = self.interaction.inference_gate(has_past)
         actions, context = self.generate_actions(obs, past_actions, past_poses, action_has_past, noise=noise)
         actions = self.executed(actions)
         self.interaction.start_chunk(actions, context, past_actions, pose_has_past, executed=self.executed)

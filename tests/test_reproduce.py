@@ -48,7 +48,7 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
     assert set(rest.reuse.values()) == {f"x_rise_study/{v}" for v in ("x_rise", "rise", "x_rise_sep_aux")}
     late = parse_config(["--protocol=x_rise_late_past"])  # inference only: every checkpoint is x_rise_study's
     assert {v.name: v.checkpoint_of for v in late.variants if v.checkpoint_of} == {
-        "x_rise_late_past": "x_rise", "x_rise_noise_late_past": "x_rise_noise"}  # fmt: skip
+        f"{v}_late_past": v for v in ("x_rise", "x_rise_noise", "x_rise_residual", "x_rise_rescaled")}  # fmt: skip
     assert all(v.name in late.reuse or v.checkpoint_of for v in late.variants)
 
 

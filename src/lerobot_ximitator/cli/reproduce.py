@@ -97,7 +97,8 @@ class VariantSpec:
             option such as ``--policy.interaction.action_past_from_step=16``.
         checkpoint_of: the name of another variant of the protocol whose checkpoint (same task and seed)
             this one evaluates instead of training its own: with ``eval_args``, an inference-only
-            change measured on the same weights and episodes. That variant's cell runs first.
+            change measured on the same weights and episodes. List it after that variant: cells run
+            in protocol order, and one whose checkpoint is not trained yet waits for a later run.
     """
 
     name: str

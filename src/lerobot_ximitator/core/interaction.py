@@ -4,9 +4,10 @@
     P_t = F_p( Cond_p( phi_p(A_prev), F_vis_t ) )     # poses conditioned on past actions
 
 This module holds the pieces that do not depend on the base policy: condition-noise augmentation,
-the lightweight pose head and the history of executed chunks, bundled with phi and Cond (:mod:`lerobot_ximitator.core.conditions`, chosen by
-``interaction.fusion``) in :class:`PoseActionInteraction`. A base policy supplies F_vis and its
-action head; everything else comes from here.
+the lightweight pose head and the history of executed chunks, bundled with phi and Cond
+(:mod:`lerobot_ximitator.core.conditions`, chosen by ``interaction.fusion``) in
+:class:`PoseActionInteraction`. A base policy supplies F_vis and its action head; everything else
+comes from here. The training window is :mod:`lerobot_ximitator.core.window`.
 """
 
 from __future__ import annotations

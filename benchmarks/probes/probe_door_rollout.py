@@ -101,40 +101,6 @@ def _instrument(expert_drives: bool = False) -> None:
     XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim = logged_reset, logged_step
 
 
-def _base_query_first(n_chunks: int) -> None:
-    """Read the first ``n_chunks`` chunks of every episode with the action branch's no-past path (an X-
-    policy's base query), whatever the history holds; later chunks as usual. Inference only: the weights
-    and the pose branch are untouched."""
-    import torch
-
-    from lerobot_ximitator.core.x_policy import InteractionPolicyMixin
-
-    predict, reset = InteractionPolicyMixin._predict_chunk, InteractionPolicyMixin.reset
-
-    def counted_reset(self):
-        reset(self)
-        self._probe_chunk = 0
-
-    def predict_chunk(self, obs, noise=None):
-        chunk = getattr(self, "_probe_chunk", 0)
-        self._probe_chunk = chunk + 1
-        if chunk >= n_chunks:
-            return predict(self, obs, noise)
-        inter, gate = self.interaction, self.interaction.gate
-
-        def no_action_past(has_past, training):
-            action_flags, pose_flags = gate(has_past, training)
-            return torch.zeros_like(action_flags), pose_flags
-
-        inter.gate = no_action_past
-        try:
-            return predict(self, obs, noise)
-        finally:
-            del inter.gate
-
-    InteractionPolicyMixin._predict_chunk, InteractionPolicyMixin.reset = predict_chunk, counted_reset
-
-
 def summarise(episode: dict) -> dict:
     angle, dist = np.asarray(episode["angle_deg"]), np.asarray(episode["hand_to_handle_cm"])
     peak = int(angle.argmax())
@@ -169,13 +135,12 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument(
         "--base_query_chunks", type=int, default=0,
-        help="an X- policy reads its first K chunks per episode with the no-past path (its base query)",
+        help="an X- policy reads its first K chunks per episode with the no-past path (its base query): "
+        "the policy option --policy.interaction.action_past_from_step=K * n_action_steps",
     )  # fmt: skip
     args = ap.parse_args()
 
     _instrument(args.expert_drives)
-    if args.base_query_chunks:
-        _base_query_first(args.base_query_chunks)
     if args.oracle is None:
         from lerobot.scripts.lerobot_eval import main as evaluate
     else:
@@ -188,6 +153,9 @@ def main() -> None:
                     "--env.type=x_metaworld", f"--env.task={task}", f"--eval.n_episodes={args.episodes}",
                     "--eval.batch_size=5", "--eval.use_async_envs=false", "--seed=1000",
                     f"--output_dir={tmp}/eval"]  # fmt: skip
+        if args.base_query_chunks:
+            k = json.loads((pretrained / "config.json").read_text())["n_action_steps"]
+            sys.argv.append(f"--policy.interaction.action_past_from_step={args.base_query_chunks * k}")
         if args.oracle is not None:
             sys.argv.remove("--eval.use_async_envs=false")  # the pose eval runs its envs in process anyway
             sys.argv.append(f"--oracle={args.oracle}")

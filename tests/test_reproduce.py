@@ -190,9 +190,8 @@ def test_a_checkpoint_of_variant_evaluates_its_source_checkpoint_with_its_own_ev
 
     monkeypatch.setattr(Runner, "_run", fake_eval)
     runner = Runner(ours)
-    assert runner.datasets_needed() == [
-        ("door-open-v3", 1)
-    ]  # only y seed 1 trains here; the evaluations need none
+    needed = runner.datasets_needed()
+    assert needed == [("door-open-v3", 1)]  # only y seed 1 trains here; the evaluations need none
     monkeypatch.setattr(
         Runner, "dataset", lambda self, task, seed: pytest.fail("no demos or training in this test")
     )

@@ -455,15 +455,16 @@ class Runner:
         ``eval_args``; None while the source cell is not done (a later run evaluates it)."""
         source_variant = next(v for v in self.cfg.variants if v.name == cell.variant.checkpoint_of)
         source = Cell(cell.task, source_variant, cell.seed)
-        source_dir = source.directory(self.out)
-        if source_variant.name in self.cfg.reuse:
+        source_dir, result = source.directory(self.out), None
+        if (source_dir / "result.json").is_file():  # trained here, or a reused cell copied in already
+            result = json.loads((source_dir / "result.json").read_text())
+        elif source_variant.name in self.cfg.reuse:
             result = self.reused(source)  # None while not done there
-            source_dir = self.out.parent / result["reused_from"] if result else source_dir
-        else:  # never trained from here: with --jobs > 1 it may be training in another worker
-            done = source_dir / "result.json"
-            result = json.loads(done.read_text()) if done.is_file() else None
+        # else: never trained from here (with --jobs > 1 it may be training in another worker)
         if result is None:
             return None
+        if "reused_from" in result:
+            source_dir = self.out.parent / result["reused_from"]
         pretrained = source_dir / "train" / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
         if not (pretrained / "config.json").is_file():
             raise FileNotFoundError(f"{cell.label}: the checkpoint of {source.label} is not at {pretrained} "

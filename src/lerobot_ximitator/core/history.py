@@ -36,8 +36,12 @@ class ChunkHistory:
         """Forget everything: the next chunk of every row is a first chunk (no past)."""
         self.actions: Tensor | None = None  # (B, N, action_dim)
         self.poses: Tensor | None = None  # (B, N, pose_dim)
-        self.num_filled: Tensor | None = None  # (B,) long: valid steps per row, <= N
         self.num_steps: Tensor | None = None  # (B,) long: steps executed since the reset (the frame index)
+
+    @property
+    def num_filled(self) -> Tensor | None:
+        """(B,) long: valid steps in each row's window, <= N."""
+        return None if self.num_steps is None else self.num_steps.clamp(max=self.n_cond_steps)
 
     @property
     def batch_size(self) -> int | None:
@@ -60,7 +64,6 @@ class ChunkHistory:
             n = self.n_cond_steps
             self.actions = actions.new_zeros(batch, n, actions.shape[-1])
             self.poses = poses.new_zeros(batch, n, poses.shape[-1])
-            self.num_filled = torch.zeros(batch, dtype=torch.long, device=actions.device)
             self.num_steps = torch.zeros(batch, dtype=torch.long, device=actions.device)
         elif batch != self.batch_size:
             raise ValueError(
@@ -71,7 +74,6 @@ class ChunkHistory:
         # executed step, whatever K is.
         self.actions = torch.cat([self.actions, actions.detach()], dim=1)[:, -self.n_cond_steps :]
         self.poses = torch.cat([self.poses, poses.detach()], dim=1)[:, -self.n_cond_steps :]
-        self.num_filled = (self.num_filled + steps).clamp(max=self.n_cond_steps)
         self.num_steps = self.num_steps + steps
 
     def condition(
@@ -96,4 +98,4 @@ class ChunkHistory:
                 f"batch size changed from {self.batch_size} to {batch_size} without reset(); call "
                 "policy.reset() when a new set of episodes starts"
             )
-        return self.actions, self.poses, self.num_filled >= self.n_cond_steps
+        return self.actions, self.poses, self.num_steps >= self.n_cond_steps

@@ -56,6 +56,10 @@ def _log(env: XMetaWorldEnv, raw: np.ndarray) -> None:
     angle = -float(env.sim.data.joint("doorjoint").qpos[0])  # the door opens towards negative qpos
     episode["angle_deg"].append(round(float(np.degrees(angle)), 3))
     episode["hand_to_handle_cm"].append(round(100 * float(np.linalg.norm(raw[:3] - raw[4:7])), 2))
+    # the state itself, for door_state.py: where the hand is (m, world frame), the handle, the fingers' opening
+    episode["hand_xyz"].append([round(float(v), 5) for v in raw[:3]])
+    episode["handle_xyz"].append([round(float(v), 5) for v in raw[4:7]])
+    episode["gripper"].append(round(float(raw[3]), 4))
 
 
 def _off_expert(env: XMetaWorldEnv, action: np.ndarray) -> np.ndarray | None:
@@ -72,7 +76,7 @@ def _off_expert(env: XMetaWorldEnv, action: np.ndarray) -> np.ndarray | None:
     return expert
 
 
-def _instrument(expert_drives: bool = False) -> None:
+def _instrument(expert_drives: bool = False, expert_first_steps: int = 0, expert_scale: float = 1.0) -> None:
     reset_sim, step_sim = XMetaWorldEnv._reset_sim, XMetaWorldEnv._step_sim
 
     def logged_reset(self, seed):
@@ -81,7 +85,7 @@ def _instrument(expert_drives: bool = False) -> None:
             _CURRENT[id(self)] = None
             return raw
         episode = {"seed": int(seed), "angle_deg": [], "hand_to_handle_cm": [], "off_expert": [],
-                   "success": False}  # fmt: skip
+                   "hand_xyz": [], "handle_xyz": [], "gripper": [], "success": False}  # fmt: skip
         EPISODES.append(episode)
         _CURRENT[id(self)] = episode
         _log(self, raw)
@@ -91,6 +95,9 @@ def _instrument(expert_drives: bool = False) -> None:
         expert = _off_expert(self, action)
         if expert_drives and expert is not None:
             action = expert.astype(action.dtype)  # the policy proposes, the expert acts
+        elif expert is not None and len(_CURRENT[id(self)]["off_expert"]) <= expert_first_steps:
+            # the expert's first steps, its translation scaled: a chosen state at step expert_first_steps
+            action = (expert * np.array([expert_scale] * 3 + [1.0])).astype(action.dtype)
         raw, reward, success = step_sim(self, action)
         _log(self, raw)
         episode = _CURRENT.get(id(self))
@@ -138,9 +145,15 @@ def main() -> None:
         help="an X- policy reads its first K chunks per episode with the no-past path (its base query): "
         "the policy option --policy.interaction.action_past_from_step=K * n_action_steps",
     )  # fmt: skip
+    ap.add_argument(
+        "--expert_first_steps", type=int, default=0,
+        help="the scripted expert acts for the first S steps of each episode (the policy from then on), its "
+        "translation scaled by --expert_scale: every policy starts step S from the same chosen state",
+    )  # fmt: skip
+    ap.add_argument("--expert_scale", type=float, default=1.0)
     args = ap.parse_args()
 
-    _instrument(args.expert_drives)
+    _instrument(args.expert_drives, args.expert_first_steps, args.expert_scale)
     if args.oracle is None:
         from lerobot.scripts.lerobot_eval import main as evaluate
     else:
@@ -171,7 +184,8 @@ def main() -> None:
     moved = [r for r in failed if r["onset_step"] is not None]
     summary = {
         "cell": str(args.cell), "oracle": args.oracle, "expert_drives": args.expert_drives,
-        "base_query_chunks": args.base_query_chunks, "episodes": len(rows), "successes": sum(logged),
+        "base_query_chunks": args.base_query_chunks, "expert_first_steps": args.expert_first_steps,
+        "expert_scale": args.expert_scale, "episodes": len(rows), "successes": sum(logged),
         "same_successes_as_the_cell": same, "failed": len(failed), "failed_door_moved": len(moved),
         "failed_moved_median_max_angle_deg": statistics.median(r["max_angle_deg"] for r in moved) if moved else None,
         "failed_moved_median_hand_to_handle_cm_last": (
@@ -186,7 +200,7 @@ def main() -> None:
     print(json.dumps({"summary": summary}))
     if args.out is not None:
         args.out.write_text(json.dumps(episodes))
-    if not same and not args.expert_drives and not args.base_query_chunks:
+    if not same and not args.expert_drives and not args.base_query_chunks and not args.expert_first_steps:
         raise SystemExit(
             "the logged episodes' successes differ from the cell's result.json: not its episodes"
         )

@@ -6,8 +6,8 @@ from MetaWorld's scripted expert in closed loop, but not from the expert's own s
 the arm into, is what differs. This reads ``probe_door_rollout.py --out`` series that log the state (hand
 and handle position, the fingers' opening) and asks, on the same env seeds:
 
-1. **How the step-8 state differs from the expert's** on the same seed (the door is still shut, so the
-   handle is where the expert's is): the hand's offset per axis (cm) and the fingers' opening.
+1. **How the step-8 state differs from the expert's** on the same seed: the offset per axis (cm) of the
+   hand relative to the handle (with the door still shut, the hand's offset), and the fingers' opening.
 2. **Where in an expert episode that state belongs**: the frame of the nearest expert state (hand relative
    to handle, cm) over the *other* env seeds' expert episodes. x_rise's past query trains only on frames
    8 and later of each demo, its base query on frames 0-7; a step-8 state whose nearest expert frame is
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-STEP = 8  # the first step of chunk 1 (N = K = 8): the state its actions are chosen in
+STEP = 8  # the first step of chunk 1 (N = K = 8): the state its actions are chosen in (--step: another)
 CHUNK = 8
 FEATURES = ("dx_cm", "dy_cm", "dz_cm", "d_cm", "d_gripper", "nearest_expert_frame")
 
@@ -80,23 +80,25 @@ def nearest_frame(query: np.ndarray, approach: dict[int, np.ndarray], leave_out:
     return frame
 
 
-def step_features(run: dict[int, dict], expert: dict[int, dict], approach: dict[int, np.ndarray]) -> dict:
-    """Per env seed: the step-8 state's offsets from the expert's, its nearest expert frame, chunk 1's error."""
+def step_features(
+    run: dict[int, dict], expert: dict[int, dict], approach: dict[int, np.ndarray], step: int = STEP
+) -> dict:
+    """Per env seed: the state's offsets at ``step`` from the expert's, its nearest expert frame, and the
+    error of the chunk that starts there (``chunk_off_expert``)."""
     rows = {}
     for seed, e in run.items():
-        if seed not in expert or len(e["hand_xyz"]) <= STEP + CHUNK:
+        if seed not in expert or len(e["hand_xyz"]) <= step + CHUNK:
             continue
         x = expert[seed]
-        if not np.allclose(e["handle_xyz"][STEP], x["handle_xyz"][STEP], atol=1e-4):
-            raise SystemExit(f"env seed {seed}: the handle differs from the expert run's at step {STEP}")
-        d = 100 * (np.asarray(e["hand_xyz"][STEP]) - np.asarray(x["hand_xyz"][STEP]))
-        rel = 100 * (np.asarray(e["hand_xyz"][STEP]) - np.asarray(e["handle_xyz"][STEP]))
+        # the hand relative to the handle (cm), so that a door nudged by one run does not count as a hand offset
+        rel = 100 * (np.asarray(e["hand_xyz"][step]) - np.asarray(e["handle_xyz"][step]))
+        d = rel - 100 * (np.asarray(x["hand_xyz"][step]) - np.asarray(x["handle_xyz"][step]))
         rows[seed] = {
             "dx_cm": d[0], "dy_cm": d[1], "dz_cm": d[2], "d_cm": float(np.linalg.norm(d)),
-            "d_gripper": e["gripper"][STEP] - x["gripper"][STEP],
+            "d_gripper": e["gripper"][step] - x["gripper"][step],
             "nearest_expert_frame": nearest_frame(rel, approach, seed),
-            "chunk1_off_expert": float(np.mean(e["off_expert"][STEP : STEP + CHUNK])),
-            "hand_xyz": np.asarray(e["hand_xyz"][STEP]),
+            "chunk_off_expert": float(np.mean(e["off_expert"][step : step + CHUNK])),
+            "hand_xyz": np.asarray(e["hand_xyz"][step]),
         }  # fmt: skip
     return rows
 
@@ -130,7 +132,7 @@ def describe(rows: list[dict]) -> dict:
         "median": float(np.median(frames)),
         "below_8": f"{int((frames < 8).sum())} of {len(frames)}",
     }
-    out["chunk1_off_expert_mean"] = round(float(np.mean([r["chunk1_off_expert"] for r in rows])), 3)
+    out["chunk_off_expert_mean"] = round(float(np.mean([r["chunk_off_expert"] for r in rows])), 3)
     return out
 
 
@@ -143,6 +145,7 @@ def main() -> None:
     ap.add_argument("--past", help="the policy whose chunk 1 reads the past's query")
     ap.add_argument("--base", help="the same weights with chunk 1 read by the base query")
     ap.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--step", type=int, default=STEP, help="the state at this step (and the chunk from it)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
 
@@ -154,9 +157,9 @@ def main() -> None:
             continue
         expert = load(files.pop("expert"))
         approach = relative_approach(expert)
-        per_seed[s] = {p: step_features(load(f), expert, approach) for p, f in files.items()}
+        per_seed[s] = {p: step_features(load(f), expert, approach, args.step) for p, f in files.items()}
         # the expert's own step-8 states against the other episodes: what "in distribution" looks like
-        own = [{"rel": 100 * (np.asarray(e["hand_xyz"][STEP]) - np.asarray(e["handle_xyz"][STEP])), "seed": k}
+        own = [{"rel": 100 * (np.asarray(e["hand_xyz"][args.step]) - np.asarray(e["handle_xyz"][args.step])), "seed": k}
                for k, e in expert.items()]  # fmt: skip
         frames = np.array([nearest_frame(o["rel"], approach, o["seed"]) for o in own])
         print(
@@ -184,12 +187,12 @@ def main() -> None:
 
     # does each policy's own chunk-1 error follow the step-8 state's features?
     for p in args.policies:
-        err = np.array([r["chunk1_off_expert"] for r in pooled[p]])
+        err = np.array([r["chunk_off_expert"] for r in pooled[p]])
         corr = {}
         for k in FEATURES:
             v = np.array([abs(r[k]) if k != "nearest_expert_frame" else r[k] for r in pooled[p]], dtype=float)
             corr[k if k == "nearest_expert_frame" else f"|{k}|"] = correlation(v, err, rng)
-        print(json.dumps({"policy": p, "chunk1_off_expert_vs": corr}))
+        print(json.dumps({"policy": p, "chunk_off_expert_vs": corr}))
 
     if args.past and args.base:
         past = {(r["seed"], r["env_seed"]): r for r in pooled[args.past]}
@@ -200,9 +203,9 @@ def main() -> None:
             raise SystemExit(
                 f"{len(moved)} episodes start chunk 1 from another state in the two runs: not paired"
             )
-        diff = np.array([past[k]["chunk1_off_expert"] - base[k]["chunk1_off_expert"] for k in keys])
+        diff = np.array([past[k]["chunk_off_expert"] - base[k]["chunk_off_expert"] for k in keys])
         boot = rng.choice(diff, size=(10_000, len(diff))).mean(axis=1)
-        out = {"past_minus_base_chunk1_off_expert": {
+        out = {"past_minus_base_chunk_off_expert": {
             "mean": round(float(diff.mean()), 3),
             "interval": [round(float(q), 3) for q in np.quantile(boot, [0.025, 0.975])],
             "further_in": f"{int((diff > 0).sum())} of {len(diff)}"}}  # fmt: skip

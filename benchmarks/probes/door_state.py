@@ -16,12 +16,14 @@ and handle position, the fingers' opening) and asks, on the same env seeds:
    states by the past's query (``x_rise``) and by the base query (``x_rise_base_query_2``, the option
    ``action_past_from_step=16``), the per-episode difference of chunk 1's distance from the expert
    (``off_expert``, RMS of the executed translation, env units), and its rank correlation (Spearman, 95%
-   bootstrap interval over episodes) with each feature. The same states, the same weights and the same
-   draws of chunk 0, so the difference is the query's alone.
+   bootstrap interval over episodes) with each feature. The same weights and the same states (checked:
+   the pair is refused if any episode's hand differs at the step), so the difference is the query's, up
+   to the policy's sampling (a batch of episodes that ends early in one run shifts the next one's draws).
 
 Series are named ``<policy>_seed<N>.json[.gz]``; ``expert_seed<N>.json[.gz]`` is the ``--expert_drives``
 run of the same training seed (its states do not depend on the policy). Seeds found in every policy's
-files are pooled (each training seed its own 50 episodes) and also shown one by one.
+files are pooled (each training seed its own 50 episodes) and also shown one by one. ``--step 16`` reads
+the state at another step (and the chunk that starts there).
 
     .venv/bin/python benchmarks/probes/door_state.py benchmarks/probes/door_rollouts/state \\
         --policies rise x_rise x_rise_sep_aux x_rise_base_query_2 --past x_rise --base x_rise_base_query_2

@@ -24,6 +24,12 @@ episodes are the cell's. Per episode:
 ``--oracle=gt`` runs the cell's oracle evaluation instead (``lerobot-ximitator-pose-eval --oracle=gt``: the
 simulator's past poses in place of the pose head's) and checks against the cell's ``oracle_successes``.
 
+``--expert_drives`` steps the env with the expert's action throughout (the policy's is only logged);
+``--expert_first_steps=S --expert_scale=s`` only for the first S steps, its translation scaled by s, so
+that every policy takes over at step S from one chosen state on the expert's path. In both, the
+policy's history holds its own proposed actions, not the expert's executed ones. The series also log
+the state (``hand_xyz``, ``handle_xyz``, ``gripper``) at every step, for ``door_state.py``.
+
 Prints one JSON line per episode and a summary line; ``--out`` also writes the per-step series.
 
     MUJOCO_GL=egl OMP_NUM_THREADS=1 .venv/bin/python benchmarks/probes/probe_door_rollout.py \\

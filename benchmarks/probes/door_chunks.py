@@ -26,12 +26,13 @@ import numpy as np
 CHUNK = 8
 
 
-def load(path: Path) -> dict[int, dict]:
+def load(path: Path, series: str = "off_expert") -> dict[int, dict]:
+    """A probe_door_rollout.py --out file (gzipped or not) by env seed; refused if it lacks ``series``."""
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "rt") as f:
         episodes = json.load(f)
-    if any("off_expert" not in e for e in episodes):
-        raise SystemExit(f"{path}: no off_expert series (written before probe_door_rollout.py logged it)")
+    if any(series not in e for e in episodes):
+        raise SystemExit(f"{path}: no {series} series (written before probe_door_rollout.py logged it)")
     return {e["seed"]: e for e in episodes}
 
 

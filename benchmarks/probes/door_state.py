@@ -32,10 +32,10 @@ the state at another step (and the chunk that starts there).
 from __future__ import annotations
 
 import argparse
-import gzip
 import json
 from pathlib import Path
 
+import door_chunks  # this folder's (a script's own folder is on sys.path)
 import numpy as np
 
 STEP = 8  # the first step of chunk 1 (N = K = 8): the state its actions are chosen in (--step: another)
@@ -44,12 +44,7 @@ FEATURES = ("dx_cm", "dy_cm", "dz_cm", "d_cm", "d_gripper", "nearest_expert_fram
 
 
 def load(path: Path) -> dict[int, dict]:
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt") as f:
-        episodes = json.load(f)
-    if any("hand_xyz" not in e for e in episodes):
-        raise SystemExit(f"{path}: no state series (written before probe_door_rollout.py logged hand_xyz)")
-    return {e["seed"]: e for e in episodes}
+    return door_chunks.load(path, series="hand_xyz")
 
 
 def find(folder: Path, name: str) -> Path | None:

@@ -43,6 +43,10 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
         f"--policy.interaction.n_cond_steps={n}" for n in (4, 16)
     ]  # N = 8 is the default: compare_metaworld's x_dp3 cells, reused
     assert sweep.reuse == {"N=8": "compare_metaworld/x_dp3"}
+    n4 = parse_config(["--protocol=x_dp3_n4"])  # the sweep's N = 4 on the other task; the rest reused
+    assert [v.name for v in n4.variants if v.name not in n4.reuse] == ["x_dp3_n4"]
+    assert n4.variants[0].args == ["--policy.interaction.n_cond_steps=4"]
+    assert set(n4.reuse.values()) == {f"compare_metaworld/{v}" for v in ("x_dp3", "dp3", "sep_aux")}
     rest = parse_config(["--protocol=x_rise_rest_past"])  # one new variant; the rest are x_rise_study's
     assert [v.name for v in rest.variants if v.name not in rest.reuse] == ["x_rise_rest_past"]
     assert set(rest.reuse.values()) == {f"x_rise_study/{v}" for v in ("x_rise", "rise", "x_rise_sep_aux")}

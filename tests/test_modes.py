@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import draccus
 import pytest
 import torch
 from commands import LEROBOT_TRAIN_MODULE, run_in_one_process, tiny_train_args
@@ -23,6 +24,7 @@ from common import (
     x_act_env_obs,
     x_act_train_batch,
 )
+from lerobot.configs.policies import PreTrainedConfig
 from tiny_dataset import make_tiny_dataset
 
 from lerobot_ximitator.core.interaction import InteractionConfig
@@ -43,6 +45,7 @@ DIFFUSION_ONLY = {"uni_aux", "mba_cascade"}  # x_act (ACT's L1 head) refuses the
 
 
 def build(policy_type: str, mode: str, **inter):
+    inter.setdefault("rest_past_prob", 0.0)  # the paper's rule (x_rise's default is 0.5) unless a test asks
     if policy_type == "x_dp3":
         policy = make_policy(
             "x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter)
@@ -130,7 +133,7 @@ def test_rest_past_gives_rows_near_the_episode_start_the_past_of_an_object_at_re
 
 
 def test_rest_past_prob_zero_draws_nothing_and_changes_nothing():
-    policy, _ = build("x_rise", "bidirectional")
+    policy, _ = build("x_rise", "bidirectional", rest_past_prob=0.0)
     batch = train_batch(policy)
     batch["action_is_pad"][0, 0] = True
     state = torch.get_rng_state()
@@ -139,6 +142,26 @@ def test_rest_past_prob_zero_draws_nothing_and_changes_nothing():
     assert chunks.action_has_past.tolist() == [False, True, True, True]
     with pytest.raises(ValueError, match="rest_past_prob must be in"):
         InteractionConfig(rest_past_prob=1.5).validate(16)
+
+
+@pytest.mark.parametrize(
+    ("policy_type", "args", "expected"),
+    [
+        ("x_rise", [], 0.5),
+        ("x_rise", ["--interaction.mode=sep_aux"], 0.5),  # another interaction field keeps the default
+        ("x_rise", ["--interaction.rest_past_prob=0"], 0.0),  # the paper's rule, asked for
+        ("x_dp3", [], 0.0),
+        ("x_dp3", ["--interaction.mode=sep_aux"], 0.0),
+        ("x_act", [], 0.0),
+    ],
+)
+def test_rest_past_prob_defaults_per_policy_type_as_the_command_line_builds_it(policy_type, args, expected):
+    # draccus rebuilds a nested config from its class defaults once one of its fields is given, which
+    # is why the per-policy default is resolved in the config's __post_init__ (not a default_factory)
+    config_class = PreTrainedConfig.get_choice_class(policy_type)
+    config = draccus.parse(config_class, args=args)
+    assert config.interaction.rest_past_prob == expected
+    assert draccus.decode(config_class, draccus.encode(config)).interaction.rest_past_prob == expected
 
 
 def _chunk(policy, obs, history: bool):

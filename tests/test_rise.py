@@ -253,7 +253,8 @@ def test_without_a_past_x_rises_training_pass_is_rises():
     """Same weights, same seeds, train mode (dropout on): with no past for any row, x_rise's action
     condition is RISE's readout and its action loss is RISE's on the same target chunk."""
     torch.manual_seed(0)
-    x_rise, rise = make_rise("x_rise").train(), make_rise("rise").train()
+    paper_rule = InteractionConfig(pose_head=small_head(), rest_past_prob=0.0)  # no past before N frames
+    x_rise, rise = make_rise("x_rise", interaction=paper_rule).train(), make_rise("rise").train()
     missing, _ = rise.load_state_dict(x_rise.state_dict(), strict=False)
     assert not missing
     batch = rise_batch(x_rise)

@@ -79,7 +79,9 @@ class InteractionConfig:
             conditions the action branch on the past of an object at rest before the episode (the
             first pose repeated) instead of F_vis alone, so the past-conditioned path also trains on
             an episode's first frames (:func:`~.x_policy.at_rest_past`). 0: the paper's rule. The pose
-            branch keeps its rule; inference is unchanged.
+            branch keeps its rule; inference is unchanged. None: the policy type's default, set when
+            its config is built (x_rise 0.5, measured better than 0 on door-open over three seeds;
+            x_dp3 and x_act 0, the paper's rule, untested), so a checkpoint's config holds the number.
         action_past_from_step: inference only: the first frame of an episode whose chunk the action
             branch reads with the history's past; chunks that start earlier are read from F_vis alone,
             as a first chunk is. None: as soon as the history holds N executed steps (the paper's
@@ -107,7 +109,7 @@ class InteractionConfig:
     condition_dim_feedforward: int | None = None
     mode: str = "bidirectional"
     hybrid_prob: float = 0.5
-    rest_past_prob: float = 0.0
+    rest_past_prob: float | None = None
     action_past_from_step: int | None = None
     cascade_hidden_dim: int | None = None
     async_pose_branch: bool = True
@@ -122,7 +124,7 @@ class InteractionConfig:
             raise ValueError(f"interaction.mode must be one of {sorted(MODES)}, got {self.mode!r}")
         if not 0.0 <= self.hybrid_prob <= 1.0:
             raise ValueError(f"interaction.hybrid_prob must be in [0, 1], got {self.hybrid_prob}")
-        if not 0.0 <= self.rest_past_prob <= 1.0:
+        if self.rest_past_prob is not None and not 0.0 <= self.rest_past_prob <= 1.0:
             raise ValueError(f"interaction.rest_past_prob must be in [0, 1], got {self.rest_past_prob}")
         start = self.action_past_from_step
         if start is not None and (not isinstance(start, int) or isinstance(start, bool) or start < 0):

@@ -69,11 +69,18 @@ class InteractionConfigMixin:
     """The ``interaction.fusion`` values this policy type's base can take (the first is its default)."""
     diffusion_action_head: ClassVar[bool] = True
     """Whether the base's action head is a diffusion head (the uni_aux and mba_cascade modes need one)."""
+    default_rest_past_prob: ClassVar[float] = 0.0
+    """``interaction.rest_past_prob`` when it is left unset (None): 0 is the paper's rule."""
 
     def validate_interaction(self) -> None:
         """Resolve and check the interaction settings against this config (call from ``__post_init__``)."""
         if self.interaction.fusion is None:
             self.interaction.fusion = self.supported_fusions[0]
+        # Resolved here, not as a default_factory on the policy's config: draccus rebuilds a nested
+        # config from its class defaults as soon as any of its fields is given on the command line,
+        # so a per-policy factory would silently fall back to 0 with e.g. --policy.interaction.mode.
+        if self.interaction.rest_past_prob is None:
+            self.interaction.rest_past_prob = self.default_rest_past_prob
         if self.interaction.fusion not in self.supported_fusions:
             raise ValueError(
                 f"{self.type} supports interaction.fusion in {list(self.supported_fusions)}, got "

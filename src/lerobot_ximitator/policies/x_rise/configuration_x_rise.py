@@ -28,6 +28,7 @@ class XRISEConfig(InteractionConfigMixin, RISEConfig):
 
     Args:
         interaction: N, lambda, condition noise, phi and the pose head; see :class:`InteractionConfig`.
+            Unlike the paper, ``interaction.rest_past_prob`` defaults to 0.5 for x_rise (see below).
             The default pose head is the shared lightweight one (2 UNet stages (64, 128), one DDIM step).
         pose_head_like_action_head: make the pose head a copy of the action head's settings (UNet
             size, scheduler, steps): the authors' X-RISE, whose pose head is as large as the action head
@@ -41,6 +42,11 @@ class XRISEConfig(InteractionConfigMixin, RISEConfig):
     pose_feature: PolicyFeature | None = None
 
     supported_fusions: ClassVar[tuple[str, ...]] = ("readout",)
+    # The past's readout query also trains on an episode's first N frames (the past of a door at rest):
+    # with the paper's rule (0) that query never sees them, and x_rise's second chunk in closed loop
+    # falls behind rise's (door-open, 3 seeds: 3.3% against 22.0%; with 0.5: 27.3%,
+    # benchmarks/results/x_rise_rest_past). Set --policy.interaction.rest_past_prob=0 for the paper's rule.
+    default_rest_past_prob: ClassVar[float] = 0.5
 
     def __post_init__(self):
         super().__post_init__()  # applies the preset to the action head first

@@ -27,6 +27,7 @@ against its per-tensor loop (kept: ``ParameterEMA`` uses foreach); with ``--comp
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import sys
 import tempfile
@@ -153,6 +154,26 @@ def flops_of_step(policy, batch: dict) -> int:
     return counter.get_total_flops()
 
 
+def _ema_after_moving_weights(policy: torch.nn.Module, updates: int = 30) -> str:
+    """The loop's and foreach's averages after ``updates`` EMA steps, the weights moved before each."""
+    loop_module, fused_module = copy.deepcopy(policy), copy.deepcopy(policy)
+    loop, fused = ParameterEMA(loop_module, 0.9999, 0.75), ParameterEMA(fused_module, 0.9999, 0.75)
+    loop.ema.foreach, fused.ema.foreach = False, True
+    g = torch.Generator().manual_seed(1)
+    for _ in range(updates):
+        with torch.no_grad():
+            for p, q in zip(loop_module.parameters(), fused_module.parameters(), strict=True):
+                step = torch.randn(p.shape, generator=g) * 1e-3
+                p.add_(step)
+                q.add_(step)
+        loop.step()
+        fused.step()
+    pairs = list(zip(loop.ema.shadow_params, fused.ema.shadow_params, strict=True))
+    equal = sum(torch.equal(p, q) for p, q in pairs)
+    worst = max(float((p - q).abs().max()) for p, q in pairs)
+    return f"{equal} of {len(pairs)} tensors bit-identical, largest difference {worst:.1e}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -237,6 +258,9 @@ def main() -> None:
         s_loop.add_(noise)
         s_fused.add_(noise)
     ts = interleaved_times({"loop": loop.step, "foreach": fused.step}, 4 * args.repeats)
+    # the weights held still, as above, the two can agree bit for bit; in training they move between
+    # updates, and then they agree to float32 rounding only: check that case too
+    weights_moved = _ema_after_moving_weights(x_dp3)
     a, b = statistics.median(ts["loop"]), statistics.median(ts["foreach"])
     same = all(
         torch.equal(p, q) for p, q in zip(loop.ema.shadow_params, fused.ema.shadow_params, strict=True)
@@ -244,7 +268,8 @@ def main() -> None:
     n_params = sum(p.numel() for p in x_dp3.parameters())
     lines += ["", f"EMA update of x_dp3's {n_params / 1e6:.1f} M parameters ({len(loop.ema.shadow_params)} tensors): "
               f"per-tensor loop {a * 1e3:.1f} ms, foreach {b * 1e3:.1f} ms ({b / a:.2f}x); after "
-              f"{4 * args.repeats} steps from the same (perturbed) averages they are {'bit-identical' if same else 'not bit-identical'}"]  # fmt: skip
+              f"{4 * args.repeats} steps from the same (perturbed) averages they are {'bit-identical' if same else 'not bit-identical'}; "
+              f"with the weights moved before each of 30 updates, as in training: {weights_moved}"]  # fmt: skip
     if args.compile:
         lines += ["", *compiled_heads(args.repeats)]
     lines += [

@@ -39,16 +39,35 @@ def checkpoint(name: str, tmp_path: Path) -> Path:
     return dst
 
 
+# x_rise's checkpoint predates interaction.rest_past_prob. It loads with x_rise's default since then
+# (0.5; training only: its actions and poses are unchanged), but it was trained, and its expected loss
+# computed, by the paper's rule (0), which is put back to compare that loss.
+TRAINED_WITH = {"x_rise": {"rest_past_prob": 0.0}}
+
+
 @pytest.mark.parametrize("name", sorted(CHECKPOINTS))
 def test_saved_checkpoint_acts_as_when_saved(name: str, tmp_path: Path):
     path = checkpoint(name, tmp_path)
     expected = load_file(ARTIFACTS / "checkpoints" / name / "expected.safetensors")
-    got = expected_outputs(path, DATASET)
+    got = expected_outputs(path, DATASET, TRAINED_WITH.get(name))
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
         torch.testing.assert_close(
             got[key], value, atol=ATOL, rtol=RTOL, msg=lambda m, k=key: f"{name} {k}: {m}"
         )
+
+
+def test_a_checkpoint_from_before_rest_past_prob_loads_with_its_policys_default():
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_ximitator  # noqa: F401
+
+    for name, (policy_type, _) in CHECKPOINTS.items():
+        saved = (ARTIFACTS / "checkpoints" / name / "config.json").read_text()
+        if not policy_type.startswith("x_") or "rest_past_prob" in saved:
+            continue
+        config = PreTrainedConfig.from_pretrained(ARTIFACTS / "checkpoints" / name)
+        assert config.interaction.rest_past_prob == (0.5 if policy_type == "x_rise" else 0.0), name
 
 
 def test_saved_checkpoints_load_strictly(tmp_path: Path):

@@ -103,7 +103,10 @@ def training_batch(policy, seed: int):
     return batch
 
 
-def expected_outputs(ckpt: Path, dataset_root: Path) -> dict:
+def expected_outputs(ckpt: Path, dataset_root: Path, trained_with: dict | None = None) -> dict:
+    """Actions, poses and a training loss of ``ckpt``; ``trained_with``: interaction settings to put back
+    (options added after the checkpoint was saved, whose current default differs from the rule it
+    was trained with)."""
     import torch
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -111,6 +114,8 @@ def expected_outputs(ckpt: Path, dataset_root: Path) -> dict:
 
     policy_type = json.loads((ckpt / "config.json").read_text())["type"]
     policy = get_policy_class(policy_type).from_pretrained(ckpt)
+    for key, value in (trained_with or {}).items():
+        setattr(policy.config.interaction, key, value)
     policy.eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
     out = {}

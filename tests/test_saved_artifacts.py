@@ -62,12 +62,15 @@ def test_a_checkpoint_from_before_rest_past_prob_loads_with_its_policys_default(
 
     import lerobot_ximitator  # noqa: F401
 
+    checked = []
     for name, (policy_type, _) in CHECKPOINTS.items():
         saved = (ARTIFACTS / "checkpoints" / name / "config.json").read_text()
         if not policy_type.startswith("x_") or "rest_past_prob" in saved:
             continue
         config = PreTrainedConfig.from_pretrained(ARTIFACTS / "checkpoints" / name)
         assert config.interaction.rest_past_prob == (0.5 if policy_type == "x_rise" else 0.0), name
+        checked.append(policy_type)
+    assert {"x_rise", "x_dp3"} <= set(checked)  # the artifacts predate the option: the test is not empty
 
 
 def test_saved_checkpoints_load_strictly(tmp_path: Path):

@@ -61,8 +61,9 @@ class ParameterEMA:
         self.module = module
         # foreach: one kernel per op over all tensors instead of a Python loop over them, 0.78-0.86x the
         # time (benchmarks/results/train_step.txt). The averages agree to float32 rounding, not bit for bit,
-        # once the weights move between updates (about 3e-8 after 30 updates; the train_step check held
-        # the weights still): benchmarks/probes/same_recipe_across_commits.txt
+        # once the weights move between updates (the train_step check held the weights still; x_dp3
+        # trained 30 steps at a commit before the switch and one after: weights at most 6e-8 apart,
+        # benchmarks/probes/same_recipe_across_commits.txt)
         self.ema = EMAModel(
             module.parameters(),
             decay=max_decay,

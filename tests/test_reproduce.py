@@ -50,6 +50,9 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
     rest_dp3 = parse_config(["--protocol=x_dp3_rest_past"])  # x_rise's fix on x_dp3 at N = 8
     assert [v.name for v in rest_dp3.variants if v.name not in rest_dp3.reuse] == ["x_dp3_rest_past"]
     assert rest_dp3.reuse["N=4"] == "n_sweep/N=4"
+    hole = parse_config(["--protocol=x_dp3_rest_past_hole"])  # the same fix on the other task
+    assert [v.name for v in hole.variants if v.name not in hole.reuse] == ["x_dp3_rest_past"]
+    assert hole.reuse["N=4"] == "x_dp3_n4/x_dp3_n4" and hole.tasks == n4.tasks and hole.seeds == n4.seeds
     rest = parse_config(["--protocol=x_rise_rest_past"])  # one new variant; the rest are x_rise_study's
     assert [v.name for v in rest.variants if v.name not in rest.reuse] == ["x_rise_rest_past"]
     assert set(rest.reuse.values()) == {f"x_rise_study/{v}" for v in ("x_rise", "rise", "x_rise_sep_aux")}

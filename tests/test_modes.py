@@ -45,7 +45,9 @@ DIFFUSION_ONLY = {"uni_aux", "mba_cascade"}  # x_act (ACT's L1 head) refuses the
 
 
 def build(policy_type: str, mode: str, **inter):
-    inter.setdefault("rest_past_prob", 0.0)  # the paper's rule (x_rise's default is 0.5) unless a test asks
+    inter.setdefault(
+        "rest_past_prob", 0.0
+    )  # the paper's rule (x_rise's and x_dp3's default is 0.5) unless a test asks
     if policy_type == "x_dp3":
         policy = make_policy(
             "x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter)
@@ -150,8 +152,9 @@ def test_rest_past_prob_zero_draws_nothing_and_changes_nothing():
         ("x_rise", [], 0.5),
         ("x_rise", ["--interaction.mode=sep_aux"], 0.5),  # another interaction field keeps the default
         ("x_rise", ["--interaction.rest_past_prob=0"], 0.0),  # the paper's rule, asked for
-        ("x_dp3", [], 0.0),
-        ("x_dp3", ["--interaction.mode=sep_aux"], 0.0),
+        ("x_dp3", [], 0.5),
+        ("x_dp3", ["--interaction.mode=sep_aux"], 0.5),
+        ("x_dp3", ["--interaction.rest_past_prob=0"], 0.0),
         ("x_act", [], 0.0),
     ],
 )

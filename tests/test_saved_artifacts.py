@@ -39,17 +39,25 @@ def checkpoint(name: str, tmp_path: Path) -> Path:
     return dst
 
 
-# x_rise's checkpoint predates interaction.rest_past_prob. It loads with x_rise's default since then
-# (0.5; training only: its actions and poses are unchanged), but it was trained, and its expected loss
-# computed, by the paper's rule (0), which is put back to compare that loss.
-TRAINED_WITH = {"x_rise": {"rest_past_prob": 0.0}}
+def trained_with(name: str) -> dict | None:
+    """The interaction settings ``name`` was trained with where loading it today gives others.
+
+    The X- checkpoints here predate ``interaction.rest_past_prob``: they load with their policy's
+    default since then (0.5 for x_rise and x_dp3; training only, their actions and poses are
+    unchanged), but they were trained, and their expected loss computed, by the paper's rule (0),
+    which is put back to compare that loss."""
+    policy_type = CHECKPOINTS[name][0]
+    saved = (ARTIFACTS / "checkpoints" / name / "config.json").read_text()
+    if policy_type.startswith("x_") and "rest_past_prob" not in saved:
+        return {"rest_past_prob": 0.0}
+    return None
 
 
 @pytest.mark.parametrize("name", sorted(CHECKPOINTS))
 def test_saved_checkpoint_acts_as_when_saved(name: str, tmp_path: Path):
     path = checkpoint(name, tmp_path)
     expected = load_file(ARTIFACTS / "checkpoints" / name / "expected.safetensors")
-    got = expected_outputs(path, DATASET, TRAINED_WITH.get(name))
+    got = expected_outputs(path, DATASET, trained_with(name))
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
         torch.testing.assert_close(
@@ -68,7 +76,7 @@ def test_a_checkpoint_from_before_rest_past_prob_loads_with_its_policys_default(
         if not policy_type.startswith("x_") or "rest_past_prob" in saved:
             continue
         config = PreTrainedConfig.from_pretrained(ARTIFACTS / "checkpoints" / name)
-        assert config.interaction.rest_past_prob == (0.5 if policy_type == "x_rise" else 0.0), name
+        assert config.interaction.rest_past_prob == (0.5 if policy_type in ("x_rise", "x_dp3") else 0.0), name
         checked.append(policy_type)
     assert {"x_rise", "x_dp3"} <= set(checked)  # the artifacts predate the option: the test is not empty
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import PolicyFeature
@@ -24,6 +25,7 @@ class XDP3Config(InteractionConfigMixin, DP3Config):
 
     Args:
         interaction: N, lambda, condition noise, phi and the pose head; see :class:`InteractionConfig`.
+            Unlike the paper, ``interaction.rest_past_prob`` defaults to 0.5 for x_dp3 (see below).
         pose_feature: the ``observation.object_pose`` feature (shape (9n,)), read from the dataset.
             It is a training target, not a policy input: it is moved out of ``input_features``, so the
             policy never asks the env for it.
@@ -31,6 +33,12 @@ class XDP3Config(InteractionConfigMixin, DP3Config):
 
     interaction: InteractionConfig = field(default_factory=InteractionConfig)
     pose_feature: PolicyFeature | None = None
+
+    # As for x_rise: with the paper's rule (0) the past-conditioned action path never trains on an
+    # episode's first N frames, and at N = K = 8 the first chunk read with the past is read by a path
+    # that has not seen such states (stick-push-v3, 3 seeds: RESULT_PLACEHOLDER,
+    # benchmarks/results/x_dp3_rest_past). Set --policy.interaction.rest_past_prob=0 for the paper's rule.
+    default_rest_past_prob: ClassVar[float] = 0.5
 
     def __post_init__(self):
         super().__post_init__()

@@ -39,13 +39,17 @@ def test_every_shipped_protocol_parses_and_an_override_wins():
         f"--policy.interaction.mode={m}" for m in ("sep_aux", "uni_aux", "hybrid", "mba_cascade")
     } <= modes
     sweep = parse_config(["--protocol=n_sweep"])
-    assert [a for v in sweep.variants for a in v.args] == [
+    assert [a for v in sweep.variants for a in v.args if "n_cond_steps" in a] == [
         f"--policy.interaction.n_cond_steps={n}" for n in (4, 16)
     ]  # N = 8 is the default: compare_metaworld's x_dp3 cells, reused
+    for protocol in ("compare_metaworld", "n_sweep", "x_dp3_n4", "paper_metaworld"):  # their recipe: 0
+        for v in parse_config([f"--protocol={protocol}"]).variants:
+            if v.policy_type == "x_dp3":
+                assert "--policy.interaction.rest_past_prob=0" in v.args, (protocol, v.name)
     assert sweep.reuse == {"N=8": "compare_metaworld/x_dp3"}
     n4 = parse_config(["--protocol=x_dp3_n4"])  # the sweep's N = 4 on the other task; the rest reused
     assert [v.name for v in n4.variants if v.name not in n4.reuse] == ["x_dp3_n4"]
-    assert n4.variants[0].args == ["--policy.interaction.n_cond_steps=4"]
+    assert n4.variants[0].args[0] == "--policy.interaction.n_cond_steps=4"
     assert set(n4.reuse.values()) == {f"compare_metaworld/{v}" for v in ("x_dp3", "dp3", "sep_aux")}
     rest_dp3 = parse_config(["--protocol=x_dp3_rest_past"])  # x_rise's fix on x_dp3 at N = 8
     assert [v.name for v in rest_dp3.variants if v.name not in rest_dp3.reuse] == ["x_dp3_rest_past"]

@@ -80,8 +80,9 @@ class InteractionConfig:
             first pose repeated) instead of F_vis alone, so the past-conditioned path also trains on
             an episode's first frames (:func:`~.x_policy.at_rest_past`). 0: the paper's rule. The pose
             branch keeps its rule; inference is unchanged. None: the policy type's default, set when
-            its config is built (x_rise 0.5, measured better than 0 on door-open over three seeds;
-            x_dp3 and x_act 0, the paper's rule, untested), so a checkpoint's config holds the number.
+            its config is built (x_rise and x_dp3 0.5, each measured better than 0 over three seeds,
+            on door-open and stick-push; x_act 0, the paper's rule, untested), so a checkpoint's
+            config holds the number.
         action_past_from_step: inference only: the first frame of an episode whose chunk the action
             branch reads with the history's past; chunks that start earlier are read from F_vis alone,
             as a first chunk is. None: as soon as the history holds N executed steps (the paper's

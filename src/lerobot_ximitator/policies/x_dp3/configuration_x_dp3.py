@@ -36,7 +36,7 @@ class XDP3Config(InteractionConfigMixin, DP3Config):
 
     # As for x_rise: with the paper's rule (0) the past-conditioned action path never trains on an
     # episode's first N frames, and at N = K = 8 the first chunk read with the past is read by a path
-    # that has not seen such states (stick-push-v3, 3 seeds: RESULT_PLACEHOLDER,
+    # that has not seen such states (stick-push-v3, 3 seeds: 52.3% against 45.0%,
     # benchmarks/results/x_dp3_rest_past). Set --policy.interaction.rest_past_prob=0 for the paper's rule.
     default_rest_past_prob: ClassVar[float] = 0.5
 

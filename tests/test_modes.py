@@ -45,9 +45,8 @@ DIFFUSION_ONLY = {"uni_aux", "mba_cascade"}  # x_act (ACT's L1 head) refuses the
 
 
 def build(policy_type: str, mode: str, **inter):
-    inter.setdefault(
-        "rest_past_prob", 0.0
-    )  # the paper's rule (x_rise's and x_dp3's default is 0.5) unless a test asks
+    # the paper's rule (x_rise's and x_dp3's default is 0.5) unless a test asks
+    inter.setdefault("rest_past_prob", 0.0)
     if policy_type == "x_dp3":
         policy = make_policy(
             "x_dp3", interaction=InteractionConfig(mode=mode, pose_head=small_head(), **inter)

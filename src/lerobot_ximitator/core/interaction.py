@@ -81,7 +81,7 @@ class InteractionConfig:
             an episode's first frames (:func:`~.x_policy.at_rest_past`). 0: the paper's rule. The pose
             branch keeps its rule; inference is unchanged. None: the policy type's default, set when
             its config is built (x_rise and x_dp3 0.5, each measured better than 0 over three seeds,
-            on door-open and stick-push; x_act 0, the paper's rule, untested), so a checkpoint's
+            x_rise on door-open, x_dp3 on stick-push; x_act 0, the paper's rule, untested), so a checkpoint's
             config holds the number.
         action_past_from_step: inference only: the first frame of an episode whose chunk the action
             branch reads with the history's past; chunks that start earlier are read from F_vis alone,

@@ -24,6 +24,9 @@ def test_losses_are_finite_and_reported(kind):
 
 def test_padded_conditions_make_no_past_samples_in_training():
     policy = make_policy("x_dp3")
+    # the paper's rule: x_dp3's default (0.5) gives random no-past rows a past at rest
+    # (tests/test_modes.py pins that)
+    policy.interaction.config.rest_past_prob = 0.0
     policy.interaction.augment = lambda a, p: (a, p)  # no noise: compare exactly
     seen = {}
     orig = policy.interaction.conditions
